@@ -12,8 +12,10 @@ the focus measurements are evenly spaced in diopters) with a per-pixel confidenc
 
    ``"fgs"``     fast global smoother (Min et al. 2014): the weighted-least-squares smoother
                  ``(I + λ·L_w) u = f`` split into 1-D tridiagonal solves along rows and columns,
-                 applied to ``c·f`` and ``c`` and divided (normalised convolution), three
+                 applied to ``c·f`` and ``c`` and divided (normalised convolution), two
                  iterations with decreasing λ. Fills holes of any size; O(H·W) per pass.
+                 The solver's factorisation depends on the guide only: with a ``cache`` a
+                 re-fill after a threshold change costs the two substitutions per line.
    ``"guided"``  confidence-weighted guided filter (He et al. 2013; the window's regression is
                  weighted by the confidence), coarse to fine over an image pyramid so holes
                  larger than the window are filled. Box filters only.
@@ -54,13 +56,16 @@ FILLS = ("none", "fgs", "guided", "pushpull")
 
 
 def _check_pair(values: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float32 values and confidence of one shape; confidence 0 where the value is not finite
+    or the confidence is not positive (NaN included), value 0 there."""
     v = np.asarray(values, dtype=np.float32)
     c = np.asarray(confidence, dtype=np.float32)
     if v.ndim != 2 or v.shape != c.shape:
         raise ValueError(f"values and confidence must be H×W of the same shape, got {v.shape} and {c.shape}")
-    c = np.where(np.isfinite(v), np.clip(c, 0.0, None), 0.0).astype(np.float32)
-    v = np.where(c > 0, v, 0.0).astype(np.float32)
-    return v, c
+    keep = np.isfinite(v)
+    keep &= c > 0
+    zero = np.float32(0.0)
+    return np.where(keep, v, zero), np.where(keep, c, zero)
 
 
 def despeckle(values: np.ndarray, valid: np.ndarray, *, max_size: int, max_diff: float, quantum: float) -> np.ndarray:
@@ -143,25 +148,26 @@ def _edge_weights(guide: np.ndarray, sigma_color: float) -> tuple[np.ndarray, np
     return wx, wy
 
 
-def _solve_rows(data: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
-    """Solve ``(I + λ·L_w) u = d`` independently along the first axis of ``data``, in place.
+def _factor_rows(w: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thomas factors of ``(I + λ·L_w)`` along the first axis, for every line at once.
 
-    ``data`` is N×K×M (N along the solve, K channels sharing the matrix, M independent lines),
-    ``w`` is (N−1)×M (weights between consecutive samples). Thomas algorithm, vectorised over
-    the lines: the elimination factors depend on the weights only and are found first, then
-    every channel needs two in-place array operations per step forward and two back.
+    ``w`` is (N−1)×M (weights between consecutive samples of M independent lines). Returns
+    ``(cp, beta, inv)``: ``inv_i = 1/m_i`` (the eliminated diagonal), ``beta_i = a_{i−1}/m_i``
+    (forward factor) and ``cp_i = a_i/m_i`` (backward factor), with ``a = −λ·w``. They depend
+    on the weights only, so a caller that solves many right-hand sides with one guide keeps them.
     """
-    n = data.shape[0]
+    n = w.shape[0] + 1
     a = np.multiply(w, np.float32(-lam), dtype=np.float32)  # off-diagonal between i and i+1
     b = np.ones((n,) + w.shape[1:], np.float32)
     b[:-1] -= a
     b[1:] -= a
-    cp = np.empty_like(a)  # c'_i = a_i / m_i
-    beta = np.empty_like(b)  # a_{i−1} / m_i: the forward elimination factor
-    inv = np.empty_like(b)  # 1 / m_i
+    cp = np.empty_like(a)
+    beta = np.empty_like(b)
+    inv = np.empty_like(b)
     tmp = np.empty(w.shape[1:], np.float32)
     np.divide(np.float32(1.0), b[0], out=inv[0])
-    np.multiply(a[0], inv[0], out=cp[0])
+    if n > 1:
+        np.multiply(a[0], inv[0], out=cp[0])
     beta[0] = 0.0
     for i in range(1, n):
         np.multiply(a[i - 1], cp[i - 1], out=tmp)
@@ -170,6 +176,14 @@ def _solve_rows(data: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
         np.multiply(a[i - 1], inv[i], out=beta[i])
         if i < n - 1:
             np.multiply(a[i], inv[i], out=cp[i])
+    return cp, beta, inv
+
+
+def _solve_factored(data: np.ndarray, factors: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """Solve along the first axis of ``data`` (N×K×M: K channels share the matrix) in place,
+    with :func:`_factor_rows`' factors: two array operations per step forward, two back."""
+    cp, beta, inv = factors
+    n = data.shape[0]
     data *= inv[:, None, :]
     t2 = np.empty(data.shape[1:], np.float32)
     for i in range(1, n):
@@ -181,6 +195,18 @@ def _solve_rows(data: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
     return data
 
 
+def _solve_rows(data: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
+    """Solve ``(I + λ·L_w) u = d`` independently along the first axis of ``data``, in place
+    (N×K×M data, (N−1)×M weights; Thomas algorithm vectorised over the M lines)."""
+    return _solve_factored(data, _factor_rows(w, lam))
+
+
+def _fgs_lambdas(lam: float, iterations: int) -> list[float]:
+    """The paper's decreasing schedule ``λ_t = 1.5·4^(T−t)/(4^T − 1)·λ``."""
+    T = int(iterations)
+    return [1.5 * 4.0 ** (T - t) / (4.0**T - 1.0) * lam for t in range(1, T + 1)]
+
+
 def fgs_fill(
     values: np.ndarray,
     confidence: np.ndarray,
@@ -188,7 +214,8 @@ def fgs_fill(
     *,
     lam: float = 30.0,
     sigma_color: float = 8.0,
-    iterations: int = 3,
+    iterations: int = 2,
+    cache: dict | None = None,
 ) -> np.ndarray:
     """Fast global smoother (Min et al. 2014) as normalised convolution: ``FGS(c·v) / FGS(c)``.
 
@@ -206,6 +233,14 @@ def fgs_fill(
         Edge sensitivity, gray levels: neighbours differing by σ are coupled by ``e^-1``.
     iterations : int
         Row/column sweeps, with λ decreasing as in the paper (``λ_t = 1.5·4^(T−t)/(4^T − 1)·λ``).
+        The paper uses 3; 2 gives the same benchmark accuracy (textured 0.1244 planes either
+        way, edges 0.621 vs 0.622, low texture 0.559 vs 0.560) for two thirds of the cost.
+    cache : dict, optional
+        Keeps the solver's factorisation, which depends on the guide and the parameters only:
+        pass the same dict with the same guide (e.g. a viewer re-filling after a threshold
+        change) and every later call skips it (about half the cost) and ignores ``guide``. The
+        caller owns the dict and must not reuse it with another guide. Costs
+        6·iterations float32 maps of the solve's size.
 
     Returns
     -------
@@ -214,23 +249,39 @@ def fgs_fill(
     """
     v, c = _check_pair(values, confidence)
     h, w = v.shape
-    g = np.zeros((h, w), np.float32) if guide is None else np.asarray(guide, np.float32)
-    wx, wy = _edge_weights(g, sigma_color)
+    return _fgs(v, c, guide, lam, sigma_color, iterations, cache, ("fgs", (h, w), float(lam), float(sigma_color), int(iterations)))
+
+
+def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sigma_color: float, iterations: int,
+         cache: dict | None, key: tuple) -> np.ndarray:
+    """The smoother itself on checked float32 arrays (see :func:`fgs_fill`)."""
+    h, w = v.shape
+    factors = None if cache is None else cache.get(key)
+    if factors is None:
+        g = np.zeros((h, w), np.float32) if guide is None else np.asarray(guide, np.float32)
+        if g.shape != (h, w):
+            raise ValueError(f"guide is {g.shape}, expected {(h, w)}")
+        wx, wy = _edge_weights(g, sigma_color)
+        wxt = np.ascontiguousarray(wx.T)
+        factors = [(_factor_rows(wxt, lam_t), _factor_rows(wy, lam_t)) for lam_t in _fgs_lambdas(lam, iterations)]
+        if cache is not None:
+            cache[key] = factors
     # Columns pass: H×2×W (rows of the image lead, each step a contiguous 2×W block); rows pass:
     # the transpose, W×2×H, so that each step again touches contiguous memory.
-    cols = np.stack([c * v, c], axis=1)  # H×2×W
-    wxt = np.ascontiguousarray(wx.T)
-    T = int(iterations)
-    for t in range(1, T + 1):
-        lam_t = 1.5 * 4.0 ** (T - t) / (4.0**T - 1.0) * lam
+    cols = np.empty((h, 2, w), np.float32)
+    np.multiply(c, v, out=cols[:, 0, :])
+    cols[:, 1, :] = c
+    for row_f, col_f in factors:
         rows = np.ascontiguousarray(cols.transpose(2, 1, 0))  # W×2×H
-        _solve_rows(rows, wxt, lam_t)
+        _solve_factored(rows, row_f)
         cols = np.ascontiguousarray(rows.transpose(2, 1, 0))
-        _solve_rows(cols, wy, lam_t)
+        _solve_factored(cols, col_f)
     num, den = cols[:, 0, :], cols[:, 1, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.where(den > 1e-6, num / den, np.nan)
-    return out.astype(np.float32)
+        # Both channels decay alike away from the data, so their ratio stays exact far out;
+        # only where the confidence never arrived (0, or float32 underflow) is there nothing.
+        out = np.where(den > 1e-30, num / den, np.float32(np.nan))
+    return out.astype(np.float32, copy=False)
 
 
 # --------------------------------------------------------------------------- guided filter
@@ -347,17 +398,22 @@ def affine_trend(values: np.ndarray, confidence: np.ndarray, *, step: int = 4) -
     such a plane in the image, so filling the residual from it extrapolates slanted surfaces
     instead of flattening them."""
     v, c = _check_pair(values, confidence)
+    return _affine_trend(v, c, step)
+
+
+def _affine_trend(v: np.ndarray, c: np.ndarray, step: int = 4) -> np.ndarray:
     h, w = v.shape
-    ys, xs = np.mgrid[0:h:step, 0:w:step]
-    cs = c[::step, ::step].ravel().astype(np.float64)
+    cs = c[::step, ::step].astype(np.float64)
     keep = cs > 0
     if keep.sum() < 3:
         return np.full(v.shape, float((v * c).sum() / max(float(c.sum()), 1e-6)), np.float32)
-    A = np.stack([np.ones(keep.sum()), xs.ravel()[keep] / w, ys.ravel()[keep] / h], axis=1)
+    ys, xs = np.nonzero(keep)
     sw = np.sqrt(cs[keep])
-    coef, *_ = np.linalg.lstsq(A * sw[:, None], v[::step, ::step].ravel()[keep] * sw, rcond=None)
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    return (coef[0] + coef[1] * xx / w + coef[2] * yy / h).astype(np.float32)
+    A = np.stack([np.ones(ys.size), xs * (step / w), ys * (step / h)], axis=1)
+    coef, *_ = np.linalg.lstsq(A * sw[:, None], v[::step, ::step][keep] * sw, rcond=None)
+    row = (coef[0] + coef[1] * np.arange(w) / w).astype(np.float32)
+    col = (coef[2] * np.arange(h) / h).astype(np.float32)
+    return col[:, None] + row[None, :]
 
 
 def fill(
@@ -367,28 +423,78 @@ def fill(
     *,
     method: str = "fgs",
     detrend: bool = False,
+    downscale: int = 1,
+    cache: dict | None = None,
     **kw: float,
 ) -> np.ndarray:
-    """Dense map from sparse ``values`` by ``method`` (one of :data:`FILLS`); whatever the
-    method leaves empty is filled by :func:`pushpull_fill`. "none" returns the values with NaN
-    where the confidence is 0. ``detrend`` fills the residual from :func:`affine_trend`."""
+    """Dense map from sparse ``values`` by ``method`` (one of :data:`FILLS`).
+
+    Whatever the method leaves empty is filled by :func:`pushpull_fill`; "none" returns the
+    values with NaN where the confidence is 0.
+
+    Parameters
+    ----------
+    values, confidence : float32 H×W
+    guide : float32 H×W gray levels, or None
+    method : str
+    detrend : bool
+        Fill the residual from :func:`affine_trend` (slanted planes extrapolate along their slope).
+    downscale : int
+        Fill on a grid this many times coarser — confidence-weighted area averages of the data,
+        the area-averaged guide, the smoothing's reach scaled to match (``λ/downscale²`` for
+        FGS, the window radius over ``downscale`` for the guided filter) — and interpolate the
+        result back bilinearly. 2 costs about a third of full resolution and is as accurate on
+        the benchmark (see :data:`modar.methods.METHODS`).
+    cache : dict, optional
+        Handed to :func:`fgs_fill` (same guide on every call with one dict); also keeps the
+        downscaled guide.
+    **kw
+        The method's own parameters.
+    """
     if method not in FILLS:
         raise ValueError(f"densification must be one of {', '.join(FILLS)}, got {method!r}")
+    f = int(downscale)
+    if f != downscale or f < 1:
+        raise ValueError(f"downscale must be an integer ≥ 1, got {downscale!r}")
     v, c = _check_pair(values, confidence)
     if method == "none":
-        return np.where(c > 0, v, np.nan).astype(np.float32)
+        return np.where(c > 0, v, np.float32(np.nan))
     if not (c > 0).any():
         return np.full(v.shape, np.nan, np.float32)
+    trend = None
     if detrend:
-        trend = affine_trend(v, c)
-        return fill(np.where(c > 0, v - trend, 0.0), c, guide, method=method, **kw) + trend
+        trend = _affine_trend(v, c)
+        v = np.where(c > 0, v - trend, np.float32(0.0))
+    h, w = v.shape
+    f = min(f, max(1, min(h, w) // 8))
+    vs, cs, gs = v, c, guide
+    if f > 1:
+        size = (-(-w // f), -(-h // f))
+        cs = cv2.resize(c, size, interpolation=cv2.INTER_AREA)
+        vs = cv2.resize(c * v, size, interpolation=cv2.INTER_AREA)
+        vs = np.where(cs > 0, vs / np.maximum(cs, np.float32(1e-12)), np.float32(0.0))
+        if guide is not None:
+            gkey = ("guide", f, (h, w))
+            gs = None if cache is None else cache.get(gkey)
+            if gs is None:
+                gs = cv2.resize(np.asarray(guide, np.float32), size, interpolation=cv2.INTER_AREA)
+                if cache is not None:
+                    cache[gkey] = gs
+        if method == "fgs":
+            kw = {**kw, "lam": float(kw.get("lam", 30.0)) / f**2}
+        elif method == "guided":
+            kw = {**kw, "radius": max(1, int(round(int(kw.get("radius", 4)) / f)))}
     if method == "fgs":
-        out = fgs_fill(v, c, guide, **kw)
+        out = fgs_fill(vs, cs, gs, cache=cache, **kw)
     elif method == "guided":
-        out = guided_fill(v, c, guide, **kw)
+        out = guided_fill(vs, cs, gs, **kw)
     else:
-        return pushpull_fill(v, c)
+        out = pushpull_fill(vs, cs)
     holes = ~np.isfinite(out)
     if holes.any():
-        out = np.where(holes, pushpull_fill(v, c), out).astype(np.float32)
+        out = np.where(holes, pushpull_fill(vs, cs), out).astype(np.float32)
+    if f > 1:
+        out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+    if trend is not None:
+        out += trend
     return out

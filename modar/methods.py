@@ -121,7 +121,7 @@ class DepthMethod:
     despeckle_planes: float = 1.0
     median_planes: float = 1.0
     densify: str = "fgs"
-    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True})
+    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2})
     confidence_db: float = 3.0
 
     def __post_init__(self) -> None:
@@ -338,7 +338,9 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     t2 = time.perf_counter()
     planes_dpt = plane_diopters(state.distances_mm)
     if m.despeckle_px > 0 or m.median_planes > 0:
-        pc = _plane_coordinate(fit.dpt, planes_dpt)
+        pc = cache.get(("pc", m.interpolation))
+        if pc is None:
+            pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
         if m.despeckle_px > 0:
             valid = despeckle(pc, valid, max_size=int(m.despeckle_px), max_diff=m.despeckle_planes, quantum=1.0 / 16.0)
         if m.median_planes > 0:
@@ -350,17 +352,31 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     else:
         sparse = fit.depth_mm.copy()
     sparse[~valid] = np.nan
-    unc = uncertainty_mm(fit, rel if m.reliability == "floor" else None)
-    unc = np.where(valid, unc, np.nan).astype(np.float32)
+    ukey = ("unc", m.interpolation, m.reliability == "floor")
+    unc = cache.get(ukey)
+    if unc is None:
+        unc = cache[ukey] = uncertainty_mm(fit, rel if m.reliability == "floor" else None)
+    unc = np.where(valid, unc, np.float32(np.nan))
     dense = None
     if m.densify != "none":
-        g_img = guide if guide is not None else (state.blended if state.blended is not None else state.composite)
-        g = guide_image(g_img, valid.shape) if g_img is not None else None
+        # The guide and the fill's factorisation depend on the state's composite only: kept on
+        # the state too (not when the caller passes its own guide).
+        fill_cache = cache.setdefault("fill", {}) if guide is None else None
+        g = None if fill_cache is None else fill_cache.get("guide")
+        if g is None:
+            g_img = guide if guide is not None else (state.blended if state.blended is not None else state.composite)
+            g = guide_image(g_img, valid.shape) if g_img is not None else None
+            if fill_cache is not None:
+                fill_cache["guide"] = g
         conf = valid.astype(np.float32)
         if m.confidence_db > 0 and m.reliability != "none":
-            ramp = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
-            conf *= np.maximum(ramp, np.float32(0.02)).astype(np.float32)
-        d_dpt = fill(fit.dpt, conf, g, method=m.densify, **m.fill_params)
+            rkey = ("ramp", m.reliability, m.min_reliability_db, m.confidence_db)
+            ramp = cache.get(rkey)
+            if ramp is None:
+                ramp = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
+                ramp = cache[rkey] = np.maximum(ramp, np.float32(0.02)).astype(np.float32)
+            conf *= ramp
+        d_dpt = fill(fit.dpt, conf, g, method=m.densify, cache=fill_cache, **m.fill_params)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
         span = hi - lo
         d_dpt = np.clip(d_dpt, max(lo - 0.5 * span / max(1, planes_dpt.size - 1), 1e-6), hi + 0.5 * span / max(1, planes_dpt.size - 1))

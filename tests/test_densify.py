@@ -55,6 +55,42 @@ def test_fgs_without_data_somewhere_is_nan_and_fill_falls_back():
     assert np.allclose(guided_fill(v, c, None), 5.0, atol=1e-4)
 
 
+def test_fgs_cache_reuses_the_factorisation_with_identical_results(scene):
+    """A cache keeps the guide's factorisation: new confidences (a threshold change) give
+    exactly what a fresh solve gives, and the thomas solver matches a dense solve."""
+    truth, guide, conf = scene
+    cache: dict = {}
+    first = fgs_fill(truth, conf, guide, cache=cache)
+    assert len(cache) == 1
+    other = np.where(conf > 0, conf * 0.5, 0.0).astype(np.float32)
+    other[:, :20] = 0.0
+    cached = fgs_fill(truth, other, guide, cache=cache)
+    assert np.array_equal(cached, fgs_fill(truth, other, guide))
+    assert np.array_equal(first, fgs_fill(truth, conf, guide, cache=cache))
+    assert len(cache) == 1
+    fgs_fill(truth, conf, guide, cache=cache, lam=10.0)
+    assert len(cache) == 2  # other parameters, another factorisation
+
+
+def test_line_solver_matches_a_dense_solve(rng):
+    from modar.densify import _solve_rows
+
+    n, m, lam = 9, 4, 3.0
+    w = rng.random((n - 1, m)).astype(np.float32)
+    d = rng.random((n, 2, m)).astype(np.float32)
+    got = _solve_rows(d.copy(), w, lam)
+    for j in range(m):
+        A = np.eye(n)
+        for i in range(n - 1):
+            a = lam * w[i, j]
+            A[i, i] += a
+            A[i + 1, i + 1] += a
+            A[i, i + 1] -= a
+            A[i + 1, i] -= a
+        for k in range(2):
+            assert np.allclose(got[:, k, j], np.linalg.solve(A, d[:, k, j]), atol=1e-5)
+
+
 def test_despeckle_removes_small_blobs_only():
     v = np.full((40, 40), 10.0, np.float32)
     v[5:7, 5:7] = 14.0  # a 4-pixel blob 4 planes off
