@@ -292,6 +292,7 @@ def run(
                 st, per_frame, reg = states[key]
                 truth = reference_truth(case.stack.ground_truth(), case.stack, reg)
                 st.__dict__.pop("_refine_cache", None)  # each method's refine is timed in full
+                st.__dict__.pop("_finalize_cache", None)
                 r = refine(st, m)
                 for out in outputs:
                     if out == "dense" and r.depth_dense_mm is None:

@@ -277,10 +277,17 @@ def points_from_depth(
     idx = np.flatnonzero(valid)
     if max_points is not None and idx.size > max_points:
         if seed is None:
-            pick = (np.arange(max_points, dtype=np.int64) * idx.size) // max_points
+            idx = idx[(np.arange(max_points, dtype=np.int64) * idx.size) // max_points]
         else:
-            pick = np.sort(np.random.default_rng(seed).choice(idx.size, size=max_points, replace=False))
-        idx = idx[pick]
+            # Every pixel has a fixed random rank (a seeded permutation, cached per size): keep
+            # the valid pixels of the lowest ranks. Exact, in raster order, and the same pixels
+            # stay chosen while the valid set changes a little (a threshold moving).
+            ranks = _pixel_ranks(h * w, seed)
+            if idx.size == h * w:
+                idx = np.flatnonzero(ranks < max_points)
+            else:
+                r = ranks[idx]
+                idx = idx[r <= np.partition(r, max_points - 1)[max_points - 1]] if max_points else idx[:0]
 
     fx, s, cx = k[0]
     fy, cy = k[1, 1], k[1, 2]
@@ -302,6 +309,14 @@ def points_from_depth(
         rows = np.take(col_img.reshape(h * w, col_img.shape[2]), idx, axis=0)
         out_colors = _rows_to_rgb(_to_uint8(rows, "colors"))
     return pts, out_colors
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_ranks(n: int, seed: int) -> np.ndarray:
+    """A seeded random permutation of 0 … n−1 (read-only, cached: one per image size)."""
+    r = np.random.default_rng(seed).permutation(n).astype(np.int32 if n < 2**31 else np.int64)
+    r.setflags(write=False)
+    return r
 
 
 # --------------------------------------------------------------------------- colour maps
@@ -485,7 +500,7 @@ def colorbar_image(
     n_ticks = _check_int("n_ticks", n_ticks, minimum=2)
 
     img = np.empty((height, width, 3), dtype=np.uint8)
-    img[...] = _BACKGROUND_RGB
+    img[:] = np.asarray(_BACKGROUND_RGB, np.uint8)
     values = [lo + (hi - lo) * i / (n_ticks - 1) for i in range(n_ticks)]
     labels = _tick_labels(values)
     bar_w = max(4, min(24, width // 4))
@@ -663,16 +678,19 @@ def overhead_image(
 
     # -- extent, one scale for both axes
     sample = p if p.shape[0] <= 200_000 else p[:: p.shape[0] // 100_000 + 1]  # percentiles need not see every point
+    qx = qz = None
+    if (xr is None or zr is None) and sample.shape[0]:
+        both = np.percentile(sample[:, ::2], [1.0, 99.0], axis=0)  # columns x and z at once
+        qx, qz = both[:, 0], both[:, 1]
     if xr is None:
         half = 0.0
-        if sample.shape[0]:
-            q = np.percentile(sample[:, 0], [1.0, 99.0])
-            half = 1.1 * float(max(abs(q[0]), abs(q[1])))
+        if qx is not None:
+            half = 1.1 * float(max(abs(qx[0]), abs(qx[1])))
         xr = (-half, half) if half > 0 else (-500.0, 500.0)
     if zr is None:
         z_lo, z_hi = 0.0, 1000.0
-        if sample.shape[0]:
-            q = np.percentile(sample[:, 2], [1.0, 99.0])
+        if qz is not None:
+            q = qz
             z_lo = min(0.0, float(q[0]))
             z_hi = 1.1 * float(q[1])
             if z_hi <= z_lo:
@@ -685,7 +703,7 @@ def overhead_image(
 
     # -- background and grid
     img = np.empty((height, width, 3), dtype=np.uint8)
-    img[...] = _BACKGROUND_RGB
+    img[:] = np.asarray(_BACKGROUND_RGB, np.uint8)
     font_scale = max(0.3, min(0.45, min(width, height) / 1150))
     th = cv2.getTextSize("0", _FONT, font_scale, 1)[0][1]
 
@@ -743,7 +761,8 @@ def overhead_image(
         keybuf = cv2.erode(keybuf, disc, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
     drawn = keybuf < np.inf
     rgb24 = (np.where(drawn, keybuf, 0.0).astype(np.int64) & 0xFFFFFF).astype("<u4")
-    img = np.where(drawn[:, :, None], rgb24.view(np.uint8).reshape(height, width, 4)[:, :, :3], img)
+    rgb3 = np.ascontiguousarray(rgb24.view(np.uint8).reshape(height, width, 4)[:, :, :3])
+    cv2.copyTo(rgb3, drawn.view(np.uint8), img)
 
     # -- camera marker, labels
     cam_c, cam_r = col_of(0.0), row_of(0.0)

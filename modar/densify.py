@@ -37,11 +37,14 @@ and runs in ~60 ms at 728×544 on one core. Timings are in ``tests/benchmarks/RE
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 __all__ = [
     "FILLS",
+    "fill_checked",
     "despeckle",
     "median_outliers",
     "guide_image",
@@ -107,18 +110,28 @@ def despeckle(values: np.ndarray, valid: np.ndarray, *, max_size: int, max_diff:
 
 def median_outliers(values: np.ndarray, valid: np.ndarray, *, ksize: int = 5, max_diff: float) -> np.ndarray:
     """Drop pixels that differ by more than ``max_diff`` from the median of their ``ksize``²
-    neighbourhood (``cv2.medianBlur`` on float32: ksize 3 or 5). Invalid neighbours are filled
-    with the nearest row value first, so holes do not pull the median."""
+    neighbourhood (``cv2.medianBlur`` on float32: ksize 3 or 5).
+
+    Invalid neighbours must not pull the median: each one first takes the mean of the valid
+    pixels in its own ``ksize``² window (a normalised box filter). Every invalid pixel inside a
+    valid pixel's window has one, so every tested window is complete.
+    """
     if ksize not in (3, 5):
         raise ValueError(f"ksize must be 3 or 5 (float32 median), got {ksize}")
     v = np.asarray(values, dtype=np.float32)
     ok = valid & np.isfinite(v)
     if not ok.any():
         return ok
-    filled = pushpull_fill(v, ok.astype(np.float32))
-    filled = np.where(ok, v, filled).astype(np.float32)
+    ok8 = ok.view(np.uint8)
+    vz = np.zeros(v.shape, np.float32)
+    cv2.copyTo(v, ok8, vz)
+    num = cv2.boxFilter(vz, -1, (ksize, ksize), normalize=False, borderType=cv2.BORDER_REFLECT)
+    den = cv2.boxFilter(ok8, cv2.CV_32F, (ksize, ksize), normalize=False, borderType=cv2.BORDER_REFLECT)
+    filled = cv2.divide(num, cv2.max(den, 0.5))
+    cv2.copyTo(v, ok8, filled)
     med = cv2.medianBlur(filled, ksize)
-    return ok & (np.abs(v - med) <= max_diff)
+    near = cv2.compare(cv2.absdiff(v, med), float(max_diff), cv2.CMP_LE)  # 0 / 255
+    return cv2.bitwise_and(ok8, near).view(bool)  # 0 / 1 bytes: a proper bool array
 
 
 def guide_image(image: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
@@ -201,6 +214,119 @@ def _solve_rows(data: np.ndarray, w: np.ndarray, lam: float) -> np.ndarray:
     return _solve_factored(data, _factor_rows(w, lam))
 
 
+class _LineSolver:
+    """``(I + λ·L_w) x = d`` along the first axis of N×K×M data for M lines, partitioned so
+    that numpy runs ~4·√N vectorised steps instead of the Thomas algorithm's 2·N.
+
+    Each line is cut into P periods of L interior samples and one separator. The interior
+    blocks are solved all at once (Thomas over L steps, vectorised over P·K·M); the separators
+    then obey a tridiagonal system of their own (the Schur complement, P steps), and a final
+    correction with the blocks' two "spikes" (their response to a unit value at either
+    separator) gives the interior. Exact up to rounding; the factorisation depends on the
+    weights only (:func:`fgs_fill` caches it).
+    """
+
+    def __init__(self, w: np.ndarray, lam: float) -> None:
+        w = np.asarray(w, np.float32)
+        n, M = w.shape[0] + 1, w.shape[1]
+        L = max(2, int(round(math.sqrt(n))) - 1)
+        Q = L + 1
+        P = -(-n // Q)
+        N = P * Q
+        self.n, self.L, self.P, self.N = n, L, P, N
+        a = np.zeros((N, M), np.float32)  # a[i] couples samples i and i+1 (padding: uncoupled)
+        a[: n - 1] = w * np.float32(-lam)
+        b = np.ones((N, M), np.float32)
+        b[:-1] -= a[:-1]
+        b[1:] -= a[:-1]
+        a3, b3 = a.reshape(P, Q, M), b.reshape(P, Q, M)
+        e = np.ascontiguousarray(a3[:, : L - 1].transpose(1, 0, 2))  # (L−1)×P×M inside the blocks
+        bi = np.ascontiguousarray(b3[:, :L].transpose(1, 0, 2))
+        beta = np.ascontiguousarray(a3[:, L - 1])  # last interior sample of block s — separator s
+        alpha = np.zeros((P, M), np.float32)  # separator s−1 — first interior sample of block s
+        alpha[1:] = a3[:-1, L]
+        inv = np.empty((L, P, M), np.float32)
+        cp = np.empty((L - 1, P, M), np.float32)
+        inv[0] = 1.0 / bi[0]
+        for j in range(1, L):
+            cp[j - 1] = e[j - 1] * inv[j - 1]
+            inv[j] = 1.0 / (bi[j] - e[j - 1] * cp[j - 1])
+        self.inv, self.cp, self.e = inv[:, :, None, :], cp[:, :, None, :], e[:, :, None, :]
+        V = np.zeros((L, P, 1, M), np.float32)  # α·A⁻¹e₀ and β·A⁻¹e_{L−1}: the spikes
+        V[0, :, 0] = alpha
+        Wk = np.zeros((L, P, 1, M), np.float32)
+        Wk[L - 1, :, 0] = beta
+        self._interior(V)
+        self._interior(Wk)
+        self.V, self.W = V, Wk
+        diag = b3[:, L] - beta * Wk[L - 1, :, 0]
+        diag[:-1] -= alpha[1:] * V[0, 1:, 0]
+        up = np.zeros((P, M), np.float32)
+        up[:-1] = -alpha[1:] * Wk[0, 1:, 0]
+        rinv = np.empty((P, M), np.float32)
+        rcp = np.zeros((P, M), np.float32)
+        rinv[0] = 1.0 / diag[0]
+        for k in range(1, P):
+            rcp[k - 1] = up[k - 1] * rinv[k - 1]
+            rinv[k] = 1.0 / (diag[k] - up[k - 1] * rcp[k - 1])
+        self.up, self.rinv, self.rcp = up[:, None, :], rinv[:, None, :], rcp[:, None, :]
+        self.alpha, self.beta = alpha[:, None, :], beta[:, None, :]
+
+    def _interior(self, y: np.ndarray) -> None:
+        """Solve every interior block in place; ``y`` is L×P×K×M."""
+        inv, cp, e = self.inv, self.cp, self.e
+        tmp = np.empty(y.shape[1:], np.float32)
+        y[0] *= inv[0]
+        for j in range(1, self.L):
+            np.multiply(e[j - 1], y[j - 1], out=tmp)
+            np.subtract(y[j], tmp, out=y[j])
+            y[j] *= inv[j]
+        for j in range(self.L - 2, -1, -1):
+            np.multiply(cp[j], y[j + 1], out=tmp)
+            np.subtract(y[j], tmp, out=y[j])
+
+    def solve(self, data: np.ndarray) -> np.ndarray:
+        """Solve for N×K×M ``data`` (returns a new array)."""
+        n, K, M = data.shape
+        L, P, N = self.L, self.P, self.N
+        full = data if N == n else np.concatenate([data, np.zeros((N - n, K, M), np.float32)])
+        d3 = full.reshape(P, L + 1, K, M)
+        y = np.ascontiguousarray(d3[:, :L].transpose(1, 0, 2, 3))  # L×P×K×M
+        self._interior(y)
+        r = d3[:, L] - self.beta * y[L - 1]  # separators' right-hand side, P×K×M
+        r[:-1] -= self.alpha[1:] * y[0, 1:]
+        up, rinv, rcp = self.up, self.rinv, self.rcp
+        r[0] *= rinv[0]
+        for k in range(1, P):
+            r[k] -= up[k - 1] * r[k - 1]
+            r[k] *= rinv[k]
+        for k in range(P - 2, -1, -1):
+            r[k] -= rcp[k] * r[k + 1]
+        y -= self.W * r[None]
+        y[:, 1:] -= self.V[:, 1:] * r[None, :-1]
+        out = np.empty((P, L + 1, K, M), np.float32)
+        out[:, :L] = y.transpose(1, 0, 2, 3)
+        out[:, L] = r
+        return out.reshape(N, K, M)[:n]
+
+
+#: Lines at least this long use :class:`_LineSolver`; shorter ones the plain Thomas algorithm.
+_PARTITION_MIN = 96
+
+
+class _Tridiagonal:
+    """The factorisation of one pass of the smoother, whichever solver suits the line length."""
+
+    def __init__(self, w: np.ndarray, lam: float) -> None:
+        self.part = _LineSolver(w, lam) if w.shape[0] + 1 >= _PARTITION_MIN else None
+        self.thomas = None if self.part is not None else _factor_rows(w, lam)
+
+    def solve(self, data: np.ndarray) -> np.ndarray:
+        if self.part is not None:
+            return self.part.solve(data)
+        return _solve_factored(data, self.thomas)
+
+
 def _fgs_lambdas(lam: float, iterations: int) -> list[float]:
     """The paper's decreasing schedule ``λ_t = 1.5·4^(T−t)/(4^T − 1)·λ``."""
     T = int(iterations)
@@ -248,8 +374,8 @@ def fgs_fill(
     column with no data at all).
     """
     v, c = _check_pair(values, confidence)
-    h, w = v.shape
-    return _fgs(v, c, guide, lam, sigma_color, iterations, cache, ("fgs", (h, w), float(lam), float(sigma_color), int(iterations)))
+    lam, sigma_color, iterations = float(lam), float(sigma_color), int(iterations)
+    return _fgs(v, c, guide, lam, sigma_color, iterations, cache, ("fgs", v.shape, lam, sigma_color, iterations))
 
 
 def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sigma_color: float, iterations: int,
@@ -263,7 +389,7 @@ def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sig
             raise ValueError(f"guide is {g.shape}, expected {(h, w)}")
         wx, wy = _edge_weights(g, sigma_color)
         wxt = np.ascontiguousarray(wx.T)
-        factors = [(_factor_rows(wxt, lam_t), _factor_rows(wy, lam_t)) for lam_t in _fgs_lambdas(lam, iterations)]
+        factors = [(_Tridiagonal(wxt, lam_t), _Tridiagonal(wy, lam_t)) for lam_t in _fgs_lambdas(lam, iterations)]
         if cache is not None:
             cache[key] = factors
     # Columns pass: H×2×W (rows of the image lead, each step a contiguous 2×W block); rows pass:
@@ -272,10 +398,8 @@ def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sig
     np.multiply(c, v, out=cols[:, 0, :])
     cols[:, 1, :] = c
     for row_f, col_f in factors:
-        rows = np.ascontiguousarray(cols.transpose(2, 1, 0))  # W×2×H
-        _solve_factored(rows, row_f)
-        cols = np.ascontiguousarray(rows.transpose(2, 1, 0))
-        _solve_factored(cols, col_f)
+        rows = row_f.solve(np.ascontiguousarray(cols.transpose(2, 1, 0)))  # W×2×H
+        cols = col_f.solve(np.ascontiguousarray(rows.transpose(2, 1, 0)))
     num, den = cols[:, 0, :], cols[:, 1, :]
     with np.errstate(divide="ignore", invalid="ignore"):
         # Both channels decay alike away from the data, so their ratio stays exact far out;
@@ -459,19 +583,37 @@ def fill(
     v, c = _check_pair(values, confidence)
     if method == "none":
         return np.where(c > 0, v, np.float32(np.nan))
-    if not (c > 0).any():
+    return fill_checked(v, c, guide, method=method, detrend=detrend, downscale=f, cache=cache, **kw)
+
+
+def fill_checked(
+    v: np.ndarray,
+    c: np.ndarray,
+    guide: np.ndarray | None,
+    *,
+    method: str = "fgs",
+    detrend: bool = False,
+    downscale: int = 1,
+    cache: dict | None = None,
+    **kw: float,
+) -> np.ndarray:
+    """:func:`fill` without the input checks, for callers that guarantee them: float32 H×W
+    ``v`` finite everywhere and ``c ≥ 0`` finite (a refinement re-filling after each threshold
+    change saves the passes over the image). ``method`` must not be "none"."""
+    if not c.any():
         return np.full(v.shape, np.nan, np.float32)
+    f = int(downscale)
     trend = None
     if detrend:
         trend = _affine_trend(v, c)
-        v = np.where(c > 0, v - trend, np.float32(0.0))
+        v = v - trend  # values where c = 0 are never used (every method weighs by c)
     h, w = v.shape
     f = min(f, max(1, min(h, w) // 8))
     vs, cs, gs = v, c, guide
     if f > 1:
         size = (-(-w // f), -(-h // f))
         cs = cv2.resize(c, size, interpolation=cv2.INTER_AREA)
-        vs = cv2.resize(c * v, size, interpolation=cv2.INTER_AREA)
+        vs = cv2.resize(cv2.multiply(c, v), size, interpolation=cv2.INTER_AREA)
         vs = np.where(cs > 0, vs / np.maximum(cs, np.float32(1e-12)), np.float32(0.0))
         if guide is not None:
             gkey = ("guide", f, (h, w))
@@ -485,7 +627,10 @@ def fill(
         elif method == "guided":
             kw = {**kw, "radius": max(1, int(round(int(kw.get("radius", 4)) / f)))}
     if method == "fgs":
-        out = fgs_fill(vs, cs, gs, cache=cache, **kw)
+        lam, sigma_color, iterations = float(kw.pop("lam", 30.0)), float(kw.pop("sigma_color", 8.0)), int(kw.pop("iterations", 2))
+        if kw:
+            raise TypeError(f"fgs: unexpected parameters {', '.join(kw)}")
+        out = _fgs(vs, cs, gs, lam, sigma_color, iterations, cache, ("fgs", vs.shape, lam, sigma_color, iterations))
     elif method == "guided":
         out = guided_fill(vs, cs, gs, **kw)
     else:

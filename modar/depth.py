@@ -459,17 +459,25 @@ def finalize(state: FocusState, *, min_response: float = 1.0, min_fraction: floa
         raise ValueError(f"min_response must be a finite number ≥ 0, got {min_response}")
     t0 = time.perf_counter()
     inv = 1.0 / state.scale
-    best = state.best.astype(np.float32) * np.float32(inv)
+    lut = np.asarray(state.distances_mm, dtype=np.float32)
+    # What does not depend on the thresholds is kept on the state (a snapshot, never mutated):
+    # a viewer re-thresholding the same sweep pays for the comparison and the mask only. The
+    # arrays are shared by every result of this state: read-only by contract.
+    cache = state.__dict__.setdefault("_finalize_cache", {})
+    if not cache:
+        cache["best"] = state.best.astype(np.float32) * np.float32(inv)
+        cache["prev"] = state.prev.astype(np.float32) * np.float32(inv)
+        cache["next"] = state.next.astype(np.float32) * np.float32(inv)
+        # Step 5: index → distance through a lookup table of the planes' focus distances.
+        cache["depth"] = lut[state.index]
+    best = cache["best"]
     threshold = float(min_response)
     if min_fraction > 0:
         robust_max = float(np.percentile(best[:: max(1, best.shape[0] // 256)], ROBUST_MAX_PERCENTILE))
         threshold = max(threshold, min_fraction * robust_max)
     valid = best >= threshold if threshold > 0 else best > 0
-    # Step 5: index → distance through a lookup table of the planes' focus distances.
-    lut = np.asarray(state.distances_mm, dtype=np.float32)
-    depth = lut[state.index]
-    depth[~valid] = np.nan
-    fill = float(valid.mean())
+    depth = np.where(valid, cache["depth"], np.float32(np.nan))
+    fill = float(np.count_nonzero(valid)) / valid.size
     t1 = time.perf_counter()
     timings = dict(state.timings_s)
     timings["finalize_s"] = t1 - t0
@@ -477,8 +485,8 @@ def finalize(state: FocusState, *, min_response: float = 1.0, min_fraction: floa
         depth_mm=depth,
         index=state.index,
         best_response=best,
-        prev_response=state.prev.astype(np.float32) * np.float32(inv),
-        next_response=state.next.astype(np.float32) * np.float32(inv),
+        prev_response=cache["prev"],
+        next_response=cache["next"],
         valid=valid,
         composite=state.composite,
         distances_mm=lut.astype(np.float64),

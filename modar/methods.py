@@ -39,7 +39,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from .depth import DepthResult, FocusAccumulator, FocusState, finalize
-from .densify import FILLS, despeckle, fill, guide_image, median_outliers
+from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers
 from .focus import WINDOWS, FocusMeasure, check_window
 from .measures import MEASURES, make_measure
 from .refine import INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, plane_diopters, reliability_db, uncertainty_mm
@@ -332,26 +332,45 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     rel = cache.get(("rel", m.reliability))
     if rel is None:
         rel = cache[("rel", m.reliability)] = reliability_db(state, kind=m.reliability)
-    valid = base.valid.copy()
-    if m.reliability != "none":
-        valid &= rel >= np.float32(m.min_reliability_db)
+    # Everything that does not move with the thresholds is cached on the state: the pixels the
+    # fit leaves finite, those above the reliability threshold, the fill's confidence ramp.
+    fkey = ("finite", m.interpolation)
+    finite = cache.get(fkey)
+    if finite is None:
+        ok = np.isfinite(fit.dpt) & np.isfinite(fit.depth_mm)
+        finite = cache[fkey] = None if ok.all() else ok
+    # The peak's own quality: finite fit, reliability above its threshold.
+    okey = ("rel_ok", m.interpolation, m.reliability, float(m.min_reliability_db))
+    rel_ok = cache.get(okey)
+    if rel_ok is None:
+        rel_ok = cache[okey] = finite if m.reliability == "none" else (
+            rel >= np.float32(m.min_reliability_db) if finite is None else (rel >= np.float32(m.min_reliability_db)) & finite)
     t2 = time.perf_counter()
     planes_dpt = plane_diopters(state.distances_mm)
+    # Outliers are judged among the reliable pixels, before the response floor (the thesis'
+    # threshold, the viewer's slider): moving the floor then costs one mask, not the filters.
+    outl_ok = None
     if m.despeckle_px > 0 or m.median_planes > 0:
-        pc = cache.get(("pc", m.interpolation))
-        if pc is None:
-            pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
-        if m.despeckle_px > 0:
-            valid = despeckle(pc, valid, max_size=int(m.despeckle_px), max_diff=m.despeckle_planes, quantum=1.0 / 16.0)
-        if m.median_planes > 0:
-            valid = median_outliers(pc, valid, ksize=5, max_diff=m.median_planes)
+        qkey = ("outliers", okey, m.despeckle_px, m.despeckle_planes, m.median_planes)
+        outl_ok = cache.get(qkey)
+        if outl_ok is None:
+            pc = cache.get(("pc", m.interpolation))
+            if pc is None:
+                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
+            ok = np.ones(pc.shape, bool) if rel_ok is None else rel_ok
+            if m.despeckle_px > 0:
+                ok = despeckle(pc, ok, max_size=int(m.despeckle_px), max_diff=m.despeckle_planes, quantum=1.0 / 16.0)
+            if m.median_planes > 0:
+                ok = median_outliers(pc, ok, ksize=5, max_diff=m.median_planes)
+            outl_ok = cache[qkey] = ok
+    keep = outl_ok if outl_ok is not None else rel_ok
+    valid = base.valid & keep if keep is not None else base.valid.copy()
     t3 = time.perf_counter()
     if m.interpolation == "none":
         lut = np.asarray(state.distances_mm, dtype=np.float32)
-        sparse = lut[state.index]
+        sparse = np.where(valid, lut[state.index], np.float32(np.nan))
     else:
-        sparse = fit.depth_mm.copy()
-    sparse[~valid] = np.nan
+        sparse = np.where(valid, fit.depth_mm, np.float32(np.nan))
     ukey = ("unc", m.interpolation, m.reliability == "floor")
     unc = cache.get(ukey)
     if unc is None:
@@ -368,19 +387,22 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             g = guide_image(g_img, valid.shape) if g_img is not None else None
             if fill_cache is not None:
                 fill_cache["guide"] = g
-        conf = valid.astype(np.float32)
         if m.confidence_db > 0 and m.reliability != "none":
             rkey = ("ramp", m.reliability, m.min_reliability_db, m.confidence_db)
             ramp = cache.get(rkey)
             if ramp is None:
                 ramp = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
                 ramp = cache[rkey] = np.maximum(ramp, np.float32(0.02)).astype(np.float32)
-            conf *= ramp
-        d_dpt = fill(fit.dpt, conf, g, method=m.densify, cache=fill_cache, **m.fill_params)
+            conf = np.where(valid, ramp, np.float32(0.0))
+        else:
+            conf = valid.astype(np.float32)
+        # fit.dpt is finite where conf > 0 (valid excludes the rest); elsewhere it is zeroed once.
+        dpt = fit.dpt if finite is None else cache.setdefault(("dpt0", m.interpolation), np.where(finite, fit.dpt, np.float32(0.0)))
+        d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, **m.fill_params)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
-        span = hi - lo
-        d_dpt = np.clip(d_dpt, max(lo - 0.5 * span / max(1, planes_dpt.size - 1), 1e-6), hi + 0.5 * span / max(1, planes_dpt.size - 1))
-        dense = (np.float32(1000.0) / d_dpt).astype(np.float32)
+        half = 0.5 * (hi - lo) / max(1, planes_dpt.size - 1)
+        np.clip(d_dpt, max(lo - half, 1e-6), hi + half, out=d_dpt)
+        dense = np.divide(np.float32(1000.0), d_dpt, out=d_dpt)
     t4 = time.perf_counter()
     timings = dict(base.timings_s)
     timings.update({"fit_s": t2 - t1, "outliers_s": t3 - t2, "densify_s": t4 - t3, "refine_s": t4 - t0})
@@ -395,7 +417,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         valid=valid,
         composite=state.composite,
         distances_mm=base.distances_mm,
-        fill_rate=float(np.isfinite(chosen).mean()),
+        fill_rate=float(np.count_nonzero(valid)) / valid.size if chosen is sparse else (1.0 if valid.any() else 0.0),
         threshold=base.threshold,
         params=params,
         timings_s=timings,

@@ -91,6 +91,21 @@ def test_line_solver_matches_a_dense_solve(rng):
             assert np.allclose(got[:, k, j], np.linalg.solve(A, d[:, k, j]), atol=1e-5)
 
 
+@pytest.mark.parametrize("n", [96, 97, 150, 401])
+def test_partitioned_solver_matches_thomas(rng, n):
+    """The partitioned solver (long lines) gives the Thomas algorithm's answer, padding included."""
+    from modar.densify import _LineSolver, _solve_rows
+
+    m = 7
+    w = (rng.random((n - 1, m)) ** 4).astype(np.float32)
+    w[n // 3] = 0.0  # an edge: no coupling at all
+    d = rng.random((n, 2, m)).astype(np.float32)
+    ref = _solve_rows(d.copy(), w, 11.0)
+    got = _LineSolver(w, 11.0).solve(d.copy())
+    assert got.shape == ref.shape
+    assert np.allclose(got, ref, atol=2e-5)
+
+
 def test_despeckle_removes_small_blobs_only():
     v = np.full((40, 40), 10.0, np.float32)
     v[5:7, 5:7] = 14.0  # a 4-pixel blob 4 planes off

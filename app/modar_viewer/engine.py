@@ -34,6 +34,7 @@ preview; the full cloud follows once the control has been still for ``settle_s``
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import math
 import threading
@@ -42,6 +43,7 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal
 
+import cv2
 import numpy as np
 
 from modar.depth import DepthResult, FocusState
@@ -262,6 +264,11 @@ class Engine:
         A control still for this long counts as settled: the full cloud replaces the preview.
     preview_points : int
         Points of the cloud while a control is being dragged.
+    opencv_threads : int or None
+        Sets OpenCV's thread pool (process-wide; ``None`` leaves it alone). The engine runs its
+        own two threads (the worker and a helper that overlaps independent stages); OpenCV
+        splitting each small call over the same two cores as well costs more than it gains:
+        threshold latency on the demo 59.6 → 44.2 ms (median of 9) with 1.
     """
 
     def __init__(
@@ -272,6 +279,7 @@ class Engine:
         sink: Sink | None = None,
         settle_s: float = 0.25,
         preview_points: int = 40_000,
+        opencv_threads: int | None = 1,
     ) -> None:
         self.settle_s = float(settle_s)
         self.preview_points = int(preview_points)
@@ -293,11 +301,16 @@ class Engine:
         self.last_publish: PublishRecord | None = None
         self.publish_log: collections.deque[PublishRecord] = collections.deque(maxlen=1000)  # for benchmarks
         self.measure_calls = 0  # focus measures computed (tests check the caches with it)
+        self._count_lock = threading.Lock()
         self._capture_error: str | None = None  # why the last capture failed, if it did
         # After a failed sweep the lens stays in standby until the lens setting is changed: the
         # live frame is not grabbed again at this setting (None: no hold).
         self._live_hold: float | None = None
         self._live_epoch = 0  # bumped by a failed sweep: the cached live frame is history
+        # One helper thread for work that overlaps the worker's (OpenCV and numpy release the GIL).
+        self._helper = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="modar-viewer-helper")
+        if opencv_threads is not None:
+            cv2.setNumThreads(int(opencv_threads))
         self._reset_caches()
         if source.stack is None and source.can_capture:
             self._actions.append(("capture", self._capture_now))
@@ -382,6 +395,7 @@ class Engine:
             self._cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout)
+        self._helper.shutdown(wait=False)
         _close_source(self._source)
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
@@ -537,7 +551,8 @@ class Engine:
         if r is None:
             t = time.perf_counter()
             r = measure(to_gray(image)).copy()  # the measure may reuse its buffer: keep our own
-            self.measure_calls += 1
+            with self._count_lock:  # the helper thread measures too
+                self.measure_calls += 1
             self._responses[i] = r
             _add(timings, "measure_s", t)
         return r
@@ -583,17 +598,37 @@ class Engine:
             offer("composite", skey, composite_image=self._cached("composite", skey, lambda: compute.to_display_rgb(result.composite)))
         rng = None if p.depth_auto else tuple(p.depth_range_mm)
         dkey = (rkey, p.colormap, rng)
-        depth_img, depth_rng = self._cached("depth", dkey, lambda: self._timed(
-            timings, "pictures_s", compute.depth_picture, result.depth_mm, colormap=p.colormap, range_mm=rng))
-        offer("depth", dkey, depth_image=depth_img, depth_range_mm=depth_rng)
-        self._check(gen)
+
+        def picture() -> tuple[np.ndarray, tuple[float, float]]:
+            t = time.perf_counter()
+            value = compute.depth_picture(result.depth_mm, colormap=p.colormap, range_mm=rng)
+            return value, time.perf_counter() - t
+
+        hit = self._memo.get("depth")
+        pending = None
+        if hit is None or hit[0] != dkey:
+            # The depth picture and the cloud do not depend on each other (unless the cloud
+            # wears the depth colours): the picture is drawn on the second core meanwhile.
+            pending = self._helper.submit(picture)
+
+        def depth_done() -> tuple[np.ndarray, tuple[float, float]]:
+            value, seconds = pending.result() if pending is not None else picture()
+            timings["pictures_s"] = timings.get("pictures_s", 0.0) + seconds
+            return value
+
         if p.color_by == "depth":  # the cloud wears the picture's colours, at full size
+            depth_img, depth_rng = self._cached("depth", dkey, depth_done)
+            offer("depth", dkey, depth_image=depth_img, depth_range_mm=depth_rng)
+            self._check(gen)
             colors = self._cached("depth_colors", dkey, lambda: self._timed(
                 timings, "cloud_s", compute.depth_colors, result.depth_mm, colormap=p.colormap, range_mm=depth_rng))
-            ckey = dkey
+            self._cloud(p, result, K, colors, (rkey, dkey), timings, offer)
         else:
-            colors, ckey = result.composite, skey
-        self._cloud(p, result, K, colors, (rkey, ckey), timings, offer)
+            try:
+                self._cloud(p, result, K, result.composite, (rkey, skey), timings, offer)
+            finally:
+                depth_img, depth_rng = self._cached("depth", dkey, depth_done)
+            offer("depth", dkey, depth_image=depth_img, depth_range_mm=depth_rng)
         offer("point_size", float(p.point_size_mm), point_size_m=float(p.point_size_mm) * 1e-3)
         if p.pick_px is None:
             offer("curve", None, curve=None)
@@ -703,20 +738,47 @@ class Engine:
                     timings: dict[str, float]) -> FocusState:
         """Steps 1–3 of Algorithm 1 (the method's streaming part) over the selected frames,
         from the per-frame response caches."""
-        cached = self._responses if self._response_key == self._measure_key(p) else {}
-        missing = sum(1 for i in sel if i not in cached)
-        if missing >= 4:
-            self._publish({"status": dataclasses.replace(self._view.status, busy=f"computing the focus measure of {missing} frames…")})
+        key = self._measure_key(p)
+        if key != self._response_key:
+            self._responses = {}  # one measure setting at a time: the cache is O(frames · H · W)
+            self._response_key = key
+        missing = [i for i in sel if i not in self._responses]
+        if len(missing) >= 4:
+            self._publish({"status": dataclasses.replace(self._view.status, busy=f"computing the focus measure of {len(missing)} frames…")})
         distances = stack.distances_mm
         acc = accumulator(method, keep_composite=True, distances_mm=[float(distances[i]) for i in sel],
                           dof_half_dpt=dof_half_width_dpt_of(stack.camera, stack.calibration))
-        for i in sel:
-            self._check(gen)  # between frames: a stale pass stops here, the cache keeps its frames
-            img = self._image(i, stack, timings)
-            r = self._response(i, img, p, measure, timings)
-            t = time.perf_counter()
-            acc.add_response(r, img, float(distances[i]))
-            _add(timings, "select_s", t)
+        # Frames still to be measured are loaded and measured by the helper thread one frame
+        # ahead, while this thread folds the previous one in (running best, blended composite):
+        # the two halves of the per-frame work run on the two cores.
+        helper_timings: dict[str, float] = {}
+        helper_measure = method.make_measure()  # its own scratch buffers: the threads never share one
+
+        def load_and_measure(i: int) -> tuple[np.ndarray, np.ndarray]:
+            img = self._image(i, stack, helper_timings)
+            return img, self._response(i, img, p, helper_measure, helper_timings)
+
+        ahead: dict[int, concurrent.futures.Future] = {}
+        todo = set(missing)
+        try:
+            for k, i in enumerate(sel):
+                self._check(gen)  # between frames: a stale pass stops here, the cache keeps its frames
+                for j in sel[k + 1:k + 2]:
+                    if j in todo and j not in ahead:
+                        ahead[j] = self._helper.submit(load_and_measure, j)
+                if i in ahead:
+                    img, r = ahead.pop(i).result()
+                else:
+                    img = self._image(i, stack, timings)
+                    r = self._response(i, img, p, measure, timings)
+                t = time.perf_counter()
+                acc.add_response(r, img, float(distances[i]))
+                _add(timings, "select_s", t)
+        finally:
+            for f in ahead.values():  # never leave the helper measuring into this pass' buffers
+                f.result() if not f.cancel() else None
+            for name, v in helper_timings.items():
+                timings[name] = timings.get(name, 0.0) + v
         return acc.state()
 
     def _refine(self, p: Params, method: DepthMethod, state: FocusState, timings: dict[str, float]) -> RefinedDepth:

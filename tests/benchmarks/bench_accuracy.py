@@ -133,6 +133,7 @@ def section_speed(args: argparse.Namespace, lines: list[str]) -> None:
         ref = []
         for _ in range(3):
             st.__dict__.pop("_refine_cache", None)  # time the fit too, not just a cache hit
+            st.__dict__.pop("_finalize_cache", None)
             r = refine(st, m)
             ref.append((r.timings_s["refine_s"], r.timings_s["densify_s"]))
         stream = meas + sel
