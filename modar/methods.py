@@ -301,7 +301,8 @@ def _plane_coordinate(dpt: np.ndarray, planes_dpt: np.ndarray) -> np.ndarray:
     return np.interp(dpt, planes_dpt[::-1], k[::-1]).astype(np.float32)
 
 
-def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, guide: np.ndarray | None = None) -> RefinedDepth:
+def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, guide: np.ndarray | None = None,
+           fill_cache: dict | None = None) -> RefinedDepth:
     """Depth from a FocusState with ``method``'s interpolation, reliability and densification.
 
     Parameters
@@ -312,6 +313,10 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     method : DepthMethod or str
     guide : H×W(×3) image, optional
         Guide of the densification; default the blended composite, else the winners' composite.
+    fill_cache : dict, optional
+        Where the densification keeps the guide and its factorisation (default: on the state).
+        Pass one dict to the refinements of several states that share their guide (a viewer
+        whose sigma changed: new responses, same composite) and they factor it once.
 
     Returns
     -------
@@ -380,7 +385,8 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     if m.densify != "none":
         # The guide and the fill's factorisation depend on the state's composite only: kept on
         # the state too (not when the caller passes its own guide).
-        fill_cache = cache.setdefault("fill", {}) if guide is None else None
+        if fill_cache is None:
+            fill_cache = cache.setdefault("fill", {}) if guide is None else None
         g = None if fill_cache is None else fill_cache.get("guide")
         if g is None:
             g_img = guide if guide is not None else (state.blended if state.blended is not None else state.composite)

@@ -124,6 +124,23 @@ def test_a_sweep_range_change_reuses_the_responses_with_the_default_method(engin
     assert engine.view.status.fill_rate == 1.0
 
 
+def test_a_sigma_change_measures_again_but_keeps_the_blended_composite(engine, stack):
+    """Sigma tunes the depth: new responses and depth, the same composite (not blended again)
+    and the fill's factorisation reused with it. A window change blends again."""
+    before = engine.view.result
+    assert before.blended is not None
+    calls = engine.measure_calls
+    settle(engine, sigma=1.0)
+    after = engine.view.result
+    assert engine.measure_calls - calls == len(stack)
+    assert not np.array_equal(after.best_response, before.best_response)
+    assert after.blended is before.blended
+    assert "blend_s" not in after.timings_s  # the accumulator did not blend
+    assert engine._memo["fill_cache"][1]  # one factorisation, shared by both states
+    settle(engine, window_px=9)
+    assert engine.view.result.blended is not before.blended
+
+
 def test_method_fields_round_trip_every_preset():
     for name in METHODS:
         p = Params(setting=0.0, sweep_lo=0.0, sweep_hi=1.0, planes=8, **method_fields(name))
@@ -136,9 +153,9 @@ def test_a_threshold_drag_previews_without_the_fill_and_settles_dense(engine, mo
     used: list[str] = []
     real = engine._refine
 
-    def spy(p, method, state, timings):
+    def spy(p, method, state, timings, *rest):
         used.append(method.densify)
-        return real(p, method, state, timings)
+        return real(p, method, state, timings, *rest)
 
     monkeypatch.setattr(engine, "_refine", spy)
     engine.settle_s = 1.0  # a generous drag window, so the worker surely runs passes inside it

@@ -582,12 +582,15 @@ class Engine:
         self._check(gen)
         sel = compute.select_frames(self._settings(stack), p.sweep_lo, p.sweep_hi, p.planes)
         skey = (sid, tuple(sel), method.streaming_key())
-        state = self._cached("state", skey, lambda: self._accumulate(p, method, stack, sel, measure, gen, timings))
+        # The blended composite (and the fill's factorisation, which it guides) depends on the
+        # frames and the measure's kind and window, not on its sigma: a sigma change keeps it.
+        bkey = (sid, tuple(sel), method.measure, method.window, method.window_px, method.blend_power, method.blend_levels)
+        state = self._cached("state", skey, lambda: self._accumulate(p, method, stack, sel, measure, gen, timings, bkey))
         if self._threshold_drag and method.densify != "none" and (time.perf_counter() - self._last_change_t) < self.settle_s:
             # While a threshold-type slider is dragged the measured depth follows it without the
             # edge-aware fill (most of refine's cost); the dense map replaces it once it settles.
             method = method.replace(densify="none")
-        refined = self._cached("refined", (skey, method), lambda: self._refine(p, method, state, timings))
+        refined = self._cached("refined", (skey, method), lambda: self._refine(p, method, state, timings, bkey))
         if p.output not in OUTPUTS:
             raise ValueError(f"output must be one of {', '.join(OUTPUTS)}, got {p.output!r}")
         rkey = (skey, method, p.output)
@@ -595,7 +598,8 @@ class Engine:
         self._check(gen)
         K = self._K(stack)
         if result.composite is not None:
-            offer("composite", skey, composite_image=self._cached("composite", skey, lambda: compute.to_display_rgb(result.composite)))
+            ckey = bkey if refined.blended is not None else skey
+            offer("composite", ckey, composite_image=self._cached("composite", ckey, lambda: compute.to_display_rgb(result.composite)))
         rng = None if p.depth_auto else tuple(p.depth_range_mm)
         dkey = (rkey, p.colormap, rng)
 
@@ -735,9 +739,14 @@ class Engine:
         return None
 
     def _accumulate(self, p: Params, method: DepthMethod, stack: FocalStack, sel: list[int], measure, gen: int,
-                    timings: dict[str, float]) -> FocusState:
+                    timings: dict[str, float], bkey: tuple) -> FocusState:
         """Steps 1–3 of Algorithm 1 (the method's streaming part) over the selected frames,
-        from the per-frame response caches."""
+        from the per-frame response caches. The blended composite is made once per ``bkey``
+        (frames and measure kind, not sigma) and reused by later states."""
+        blend = self._memo.get("blend")
+        reuse = method.blend_power > 0 and blend is not None and blend[0] == bkey
+        if reuse:
+            method = method.replace(blend_power=0.0)  # this pass folds the depth part only
         key = self._measure_key(p)
         if key != self._response_key:
             self._responses = {}  # one measure setting at a time: the cache is O(frames · H · W)
@@ -779,12 +788,25 @@ class Engine:
                 f.result() if not f.cancel() else None
             for name, v in helper_timings.items():
                 timings[name] = timings.get(name, 0.0) + v
-        return acc.state()
+        state = acc.state()
+        if reuse:
+            state.blended = blend[1]
+        elif state.blended is not None:
+            self._memo["blend"] = (bkey, state.blended)
+        return state
 
-    def _refine(self, p: Params, method: DepthMethod, state: FocusState, timings: dict[str, float]) -> RefinedDepth:
-        """Steps 4–6 and the method's refinement: never the frames (see :func:`modar.methods.refine`)."""
+    def _refine(self, p: Params, method: DepthMethod, state: FocusState, timings: dict[str, float],
+                bkey: tuple) -> RefinedDepth:
+        """Steps 4–6 and the method's refinement: never the frames (see :func:`modar.methods.refine`).
+        States that share the blended composite share the fill's factorisation too."""
         t = time.perf_counter()
-        result = refine(state, method)
+        fill_cache = None
+        if state.blended is not None:
+            hit = self._memo.get("fill_cache")
+            if hit is None or hit[0] != bkey:
+                hit = self._memo["fill_cache"] = (bkey, {})
+            fill_cache = hit[1]
+        result = refine(state, method, fill_cache=fill_cache)
         result.params["sigma"] = float(p.sigma)
         _add(timings, "refine_s", t)
         return result
