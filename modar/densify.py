@@ -33,6 +33,12 @@ them / over the low-texture scenes, where most pixels are filled): FGS 0.297 / 0
 0.321 on the nominal/high-noise half — FGS with detrending is the default: it never loses to
 the others by more than noise, keeps occlusion edges best (0.63 vs 0.73 for the guided filter)
 and runs in ~60 ms at 728×544 on one core. Timings are in ``tests/benchmarks/RESULTS-accuracy.md``.
+
+Then made cheap (240 stacks of the textured / edges / low-texture groups; dense MAE in plane
+spacings): two FGS iterations instead of three, 0.1244 / 0.621 / 0.559 vs 0.1244 / 0.622 / 0.560;
+filling at half resolution (``downscale=2``), 0.1232 / 0.629 / 0.554; the factorisation cached
+per guide; lines of ≥ 96 samples solved by a partitioned solver. Re-filling the demo after a
+threshold change: 60 ms → ~8 ms on one core.
 """
 
 from __future__ import annotations
