@@ -384,8 +384,18 @@ def fgs_fill(
     return _fgs(v, c, guide, lam, sigma_color, iterations, cache, ("fgs", v.shape, lam, sigma_color, iterations))
 
 
+def _depth_weights(d: np.ndarray, ok: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """exp(−|Δd|/σ) between neighbours that are both trusted (``ok``), 1 elsewhere."""
+    s = np.float32(sigma)
+    wx = np.exp(-np.abs(np.diff(d, axis=1)) / s).astype(np.float32)
+    wy = np.exp(-np.abs(np.diff(d, axis=0)) / s).astype(np.float32)
+    wx[~(ok[:, 1:] & ok[:, :-1])] = 1.0
+    wy[~(ok[1:, :] & ok[:-1, :])] = 1.0
+    return wx, wy
+
+
 def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sigma_color: float, iterations: int,
-         cache: dict | None, key: tuple) -> np.ndarray:
+         cache: dict | None, key: tuple, depth_edges: tuple[np.ndarray, np.ndarray, float] | None = None) -> np.ndarray:
     """The smoother itself on checked float32 arrays (see :func:`fgs_fill`)."""
     h, w = v.shape
     factors = None if cache is None else cache.get(key)
@@ -394,6 +404,10 @@ def _fgs(v: np.ndarray, c: np.ndarray, guide: np.ndarray | None, lam: float, sig
         if g.shape != (h, w):
             raise ValueError(f"guide is {g.shape}, expected {(h, w)}")
         wx, wy = _edge_weights(g, sigma_color)
+        if depth_edges is not None:
+            dx, dy = _depth_weights(*depth_edges)
+            wx *= dx
+            wy *= dy
         wxt = np.ascontiguousarray(wx.T)
         factors = [(_Tridiagonal(wxt, lam_t), _Tridiagonal(wy, lam_t)) for lam_t in _fgs_lambdas(lam, iterations)]
         if cache is not None:
@@ -578,6 +592,13 @@ def fill(
     cache : dict, optional
         Handed to :func:`fgs_fill` (same guide on every call with one dict); also keeps the
         downscaled guide.
+    depth_edges : (H×W float32, H×W bool), optional
+        FGS only: a depth map in plane spacings and where it is trusted. Between two trusted
+        neighbours the smoothing weight is also multiplied by ``exp(−|Δd|/sigma_depth)``, so the
+        fill does not smear a depth step the composite shows no edge for (a textured surface in
+        front of another). The factorisation then depends on it too: give a cache per depth map.
+    sigma_depth : float
+        Depth step (plane spacings) that divides the coupling by e.
     **kw
         The method's own parameters.
     """
@@ -601,6 +622,8 @@ def fill_checked(
     detrend: bool = False,
     downscale: int = 1,
     cache: dict | None = None,
+    depth_edges: tuple[np.ndarray, np.ndarray] | None = None,
+    sigma_depth: float = 1.0,
     **kw: float,
 ) -> np.ndarray:
     """:func:`fill` without the input checks, for callers that guarantee them: float32 H×W
@@ -628,6 +651,9 @@ def fill_checked(
                 gs = cv2.resize(np.asarray(guide, np.float32), size, interpolation=cv2.INTER_AREA)
                 if cache is not None:
                     cache[gkey] = gs
+        if depth_edges is not None:
+            depth_edges = (cv2.resize(depth_edges[0], size, interpolation=cv2.INTER_NEAREST),
+                           cv2.resize(depth_edges[1].view(np.uint8), size, interpolation=cv2.INTER_NEAREST).view(bool))
         if method == "fgs":
             kw = {**kw, "lam": float(kw.get("lam", 30.0)) / f**2}
         elif method == "guided":
@@ -636,7 +662,9 @@ def fill_checked(
         lam, sigma_color, iterations = float(kw.pop("lam", 30.0)), float(kw.pop("sigma_color", 8.0)), int(kw.pop("iterations", 2))
         if kw:
             raise TypeError(f"fgs: unexpected parameters {', '.join(kw)}")
-        out = _fgs(vs, cs, gs, lam, sigma_color, iterations, cache, ("fgs", vs.shape, lam, sigma_color, iterations))
+        de = None if depth_edges is None or not sigma_depth > 0 else (depth_edges[0], depth_edges[1], float(sigma_depth))
+        out = _fgs(vs, cs, gs, lam, sigma_color, iterations, cache,
+                   ("fgs", vs.shape, lam, sigma_color, iterations, None if de is None else float(sigma_depth)), de)
     elif method == "guided":
         out = guided_fill(vs, cs, gs, **kw)
     else:

@@ -97,7 +97,10 @@ class DepthMethod:
         How unreliable pixels are filled (see :mod:`modar.densify`).
     fill_params : dict
         Keyword arguments of :func:`modar.densify.fill` (e.g. ``{"lam": 30, "sigma_color": 8}``;
-        default ``{"detrend": True}``: fill the residual from the best plane in diopters).
+        default ``{"detrend": True, "downscale": 2, "sigma_depth": 1.0}``: fill the residual from
+        the best plane in diopters, at half resolution, and stop the smoothing where the measured
+        depth of two reliable neighbours differs by a plane spacing or more, as it stops at the
+        composite's edges; ``sigma_depth`` 0 = the composite's edges only).
     confidence_db : float
         > 0: measured pixels weigh into the fill from 0 at the threshold to 1 at
         ``min_reliability_db + confidence_db`` (a soft threshold); 0: every kept pixel weighs 1.
@@ -121,7 +124,7 @@ class DepthMethod:
     despeckle_planes: float = 1.0
     median_planes: float = 1.0
     densify: str = "fgs"
-    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2})
+    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 1.0})
     confidence_db: float = 3.0
 
     def __post_init__(self) -> None:
@@ -404,7 +407,22 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             conf = valid.astype(np.float32)
         # fit.dpt is finite where conf > 0 (valid excludes the rest); elsewhere it is zeroed once.
         dpt = fit.dpt if finite is None else cache.setdefault(("dpt0", m.interpolation), np.where(finite, fit.dpt, np.float32(0.0)))
-        d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, **m.fill_params)
+        params = dict(m.fill_params)
+        depth_edges = None
+        if float(params.get("sigma_depth", 0.0)) > 0 and m.densify == "fgs":
+            # Depth-edge aware: the smoother's weights also fall where the measured depth jumps
+            # between two reliable pixels (the composite may show no edge there). They depend on
+            # this state's fit, so the factorisation is kept on the state, not in a shared cache.
+            pc = cache.get(("pc", m.interpolation))
+            if pc is None:
+                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
+            ok = keep if keep is not None else np.ones(pc.shape, bool)
+            depth_edges = (pc, ok)
+            state_fill = cache.setdefault(("fill-depth", okey), {})
+            if fill_cache is not None and "guide" in fill_cache:
+                state_fill.setdefault("guide", fill_cache["guide"])
+            fill_cache = state_fill
+        d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, depth_edges=depth_edges, **params)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
         half = 0.5 * (hi - lo) / max(1, planes_dpt.size - 1)
         np.clip(d_dpt, max(lo - half, 1e-6), hi + half, out=d_dpt)

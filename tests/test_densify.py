@@ -106,6 +106,26 @@ def test_partitioned_solver_matches_thomas(rng, n):
     assert np.allclose(got, ref, atol=2e-5)
 
 
+def test_depth_edges_keep_a_step_the_guide_does_not_show(rng):
+    """Two planes 6 plane spacings apart behind one continuous texture: guided by the texture
+    alone the smoother blurs the step; with the measured depth as a second guide it stays sharp."""
+    h, w = 40, 80
+    xx = np.mgrid[0:h, 0:w][1]
+    truth = np.where(xx < 40, 2.0, 8.0).astype(np.float32)
+    guide = rng.normal(128, 3, (h, w)).astype(np.float32)  # texture, no edge at x = 40
+    noisy = truth + rng.normal(0, 0.1, (h, w)).astype(np.float32)
+    conf = np.ones((h, w), np.float32)
+    ok = np.ones((h, w), bool)
+    plain = fill(noisy, conf, guide, method="fgs", lam=200.0)
+    aware = fill(noisy, conf, guide, method="fgs", lam=200.0, depth_edges=(noisy, ok))
+    band = (slice(None), slice(36, 44))
+    assert np.abs(plain - truth)[band].mean() > 0.5
+    assert np.abs(aware - truth)[band].mean() < 0.2 < 0.5 < np.abs(plain - truth)[band].mean()
+    # Inside each plane both still smooth the noise.
+    inner = (slice(None), slice(5, 30))
+    assert np.abs(aware - truth)[inner].std() < 0.5 * np.abs(noisy - truth)[inner].std()
+
+
 def test_despeckle_removes_small_blobs_only():
     v = np.full((40, 40), 10.0, np.float32)
     v[5:7, 5:7] = 14.0  # a 4-pixel blob 4 planes off
