@@ -66,6 +66,10 @@ class FocusState:
     #: With ``blend_power > 0``: the all-in-focus image blended with weights ``response**p``
     #: (same dtype and shape as the frames), free of the seams of the winner-takes-all composite.
     blended: np.ndarray | None = None
+    #: With ``fine=True`` and a measure that leaves a fine response (Tenengrad's
+    #: ``fine_sigma``): the winning plane of the fine response, on its (half-size) grid — which
+    #: frame renders each place itself sharp, where the main window straddles a depth step.
+    fine_index: np.ndarray | None = None
     #: The accumulator's options and the measure's parameters (JSON-friendly).
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -156,6 +160,10 @@ class FocusAccumulator:
     second_peak : bool
         With ``stats``, also track the second peak (~0.2 ms per frame; only the "second"
         reliability needs it).
+    fine : bool
+        Also keep the winning plane of the measure's fine response (``measure.last_fine`` after
+        each call, or the ``fine`` argument of :meth:`add_response`) in
+        :attr:`FocusState.fine_index` (~0.1 ms per 728×544 frame on the half-size grid).
 
     Examples
     --------
@@ -175,8 +183,11 @@ class FocusAccumulator:
         neighbours: int = 1,
         blend_levels: int = 0,
         second_peak: bool = True,
+        fine: bool = False,
     ) -> None:
         self.measure = measure if measure is not None else LoG()
+        self.fine = bool(fine)
+        self._fbest: np.ndarray | None = None
         self.keep_composite = keep_composite
         self.stats = bool(stats)
         self.second_peak = bool(second_peak)
@@ -249,18 +260,20 @@ class FocusAccumulator:
         self._resp = response  # the measure's output buffer is ours to reuse
         t1 = time.perf_counter()
         self._timings["measure_s"] += t1 - t0
-        self._fold(response, image, distance_mm)
+        self._fold(response, image, distance_mm, getattr(self.measure, "last_fine", None) if self.fine else None)
 
-    def add_response(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
+    def add_response(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float,
+                     fine: np.ndarray | None = None) -> None:
         """Fold a precomputed focus response in (e.g. cached per frame by the viewer).
 
         ``response`` must come from this accumulator's measure (same dtype and units);
-        ``image`` supplies the composite's pixels (may be ``None`` without a composite).
+        ``image`` supplies the composite's pixels (may be ``None`` without a composite);
+        ``fine`` is the measure's fine response of the same frame (used with ``fine=True``).
         """
         if image is None and self.keep_composite:
             raise ValueError("add_response: an image is needed for the composite (or keep_composite=False)")
         self._check(np.asarray(image) if image is not None else None, distance_mm, response.shape)
-        self._fold(np.asarray(response), image, distance_mm)
+        self._fold(np.asarray(response), image, distance_mm, fine if self.fine else None)
 
     def _check(self, image: np.ndarray | None, distance_mm: float, shape: tuple[int, ...] | None = None) -> None:
         n = self.n_frames
@@ -279,7 +292,8 @@ class FocusAccumulator:
             if shape is not None and shape != self._best.shape:
                 raise ValueError(f"{where}: response shape {shape} differs from {self._best.shape}")
 
-    def _fold(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
+    def _fold(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float,
+              fine: np.ndarray | None = None) -> None:
         """Step 3: update the running best, its neighbours and the composite with one response."""
         n = self.n_frames
         t1 = time.perf_counter()
@@ -290,6 +304,8 @@ class FocusAccumulator:
         if n == 255 and self._index.dtype == np.uint8:
             self._index = self._index.astype(np.uint16)
             self._const = np.empty(self._index.shape, np.uint16)
+        if self.fine:
+            self._fold_fine(fine, n, distance_mm)
         if n > 0:
             # The winner so far sits on the previous plane: this frame is its "next" neighbour.
             cv2.compare(self._index, n - 1, cv2.CMP_EQ, dst=self._mask_next)
@@ -334,6 +350,27 @@ class FocusAccumulator:
             np.copyto(self._last, response)
         self.distances_mm.append(float(distance_mm))
         self._timings["select_s"] += time.perf_counter() - t1
+
+    def _fold_fine(self, fine: np.ndarray | None, n: int, distance_mm: float) -> None:
+        """Running best of the fine response (its own grid). Every frame must bring one."""
+        if fine is None:
+            raise ValueError(f"frame {n}: no fine response (fine=True needs a measure that leaves one in last_fine, "
+                             "e.g. Tenengrad(fine_sigma=1), or add_response(..., fine=...) for every frame)")
+        fine = np.asarray(fine)
+        if self._fbest is None:
+            if n > 0:
+                raise ValueError(f"frame {n}: a fine response only from this frame on (fine=True needs one for every frame)")
+            self._fbest = np.zeros(fine.shape, fine.dtype)
+            self._findex = np.zeros(fine.shape, np.uint16)
+            self._fconst = np.empty(fine.shape, np.uint16)
+            self._fmask = np.empty(fine.shape, np.uint8)
+        elif fine.shape != self._fbest.shape or fine.dtype != self._fbest.dtype:
+            raise ValueError(f"frame {n}: fine response {fine.dtype}{fine.shape}, expected {self._fbest.dtype}{self._fbest.shape}")
+        far_to_near = n >= 1 and distance_mm < self.distances_mm[0]
+        cv2.compare(fine, self._fbest, cv2.CMP_GE if far_to_near else cv2.CMP_GT, dst=self._fmask)
+        cv2.max(fine, self._fbest, dst=self._fbest)
+        self._fconst.fill(n)
+        cv2.copyTo(self._fconst, self._fmask, self._findex)
 
     def _fold_stats(self, response: np.ndarray, n: int) -> None:
         """Running sum and second peak (after the index update: new winners have index n)."""
@@ -395,9 +432,12 @@ class FocusAccumulator:
         index, prev, nxt = self._index.copy(), self._prev.copy(), self._next.copy()
         more_prev = [b.copy() for b in self._more_prev]
         more_next = [b.copy() for b in self._more_next]
+        fine_index = None if self._fbest is None else self._findex.copy()
         distances = list(self.distances_mm)
         if distances[-1] < distances[0]:
             index = (len(distances) - 1 - index.astype(np.int32)).astype(index.dtype)
+            if fine_index is not None:
+                fine_index = (len(distances) - 1 - fine_index.astype(np.int32)).astype(np.uint16)
             prev, nxt = nxt, prev
             more_prev, more_next = more_next, more_prev
             distances = distances[::-1]
@@ -418,6 +458,7 @@ class FocusAccumulator:
             meta=self._meta(),
             more_prev=more_prev,
             more_next=more_next,
+            fine_index=fine_index,
         )
 
     def _meta(self) -> dict[str, Any]:

@@ -194,15 +194,31 @@ class Tenengrad(WindowedMeasure):
         See :class:`WindowedMeasure`.
     decimate : bool
         Aggregate on the half-size grid (default; only with a window of 5 px or more).
+    fine_sigma : float
+        > 0 (decimated path only): also leave a *fine* response in :attr:`last_fine` — the same
+        energy over a small Gaussian window of this sigma on the half-size grid (1.0 ≈ 2 px of
+        the frame), uint16 in the response's units — that says which frame renders the pixel
+        itself sharp where the main window straddles a depth step (see
+        :class:`modar.depth.FocusAccumulator`'s ``fine``). ~0.2 ms per 728×544 frame.
+
+    Attributes
+    ----------
+    last_fine : uint16 array (half size) or None
+        The last call's fine response (a buffer the next call overwrites: copy to keep).
     """
 
     name = "tenengrad"
     scale = 128.0
     _FIXED = 16.0
 
-    def __init__(self, sigma: float = 0.0, *, window: str = "box", window_px: int = 9, decimate: bool = True) -> None:
+    def __init__(self, sigma: float = 0.0, *, window: str = "box", window_px: int = 9, decimate: bool = True,
+                 fine_sigma: float = 0.0) -> None:
         super().__init__(sigma, window=window, window_px=window_px)
         self.decimate = bool(decimate)
+        if not np.isfinite(fine_sigma) or fine_sigma < 0:
+            raise ValueError(f"fine_sigma must be a finite number ≥ 0, got {fine_sigma!r}")
+        self.fine_sigma = float(fine_sigma)
+        self.last_fine: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return f"Tenengrad(sigma={self.sigma:g}, window={self.window!r}, window_px={self.window_px}, decimate={self.decimate})"
@@ -249,6 +265,14 @@ class Tenengrad(WindowedMeasure):
             small16 = self._buf("small16", (hs[1], hs[0]), np.uint16)
             cv2.multiply(small2, self._FIXED, dst=small16, dtype=cv2.CV_16U)
             cv2.resize(small16, (w, h), dst=out, interpolation=cv2.INTER_LINEAR)
+            if self.fine_sigma > 0:
+                fine = self._buf("fine", (hs[1], hs[0]), np.float32)
+                k = gaussian_ksize(self.fine_sigma)
+                cv2.GaussianBlur(small, (k, k), self.fine_sigma, dst=fine, borderType=cv2.BORDER_REFLECT)
+                cv2.sqrt(fine, dst=fine)
+                fine16 = self._buf("fine16", (hs[1], hs[0]), np.uint16)
+                cv2.multiply(fine, self._FIXED, dst=fine16, dtype=cv2.CV_16U)
+                self.last_fine = fine16
             return out
         win = self._window(e, self._buf("win", (h, w), np.float32))
         cv2.sqrt(win, dst=win)

@@ -36,6 +36,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Sequence
 
+import cv2
 import numpy as np
 
 from .depth import DepthResult, FocusAccumulator, FocusState, finalize
@@ -104,6 +105,12 @@ class DepthMethod:
     confidence_db : float
         > 0: measured pixels weigh into the fill from 0 at the threshold to 1 at
         ``min_reliability_db + confidence_db`` (a soft threshold); 0: every kept pixel weighs 1.
+    fine_planes : float
+        > 0 (streaming; Tenengrad over a window of 5 px or more): also keep the winner of a fine
+        (~2 px) window, and near a depth step — where the window's depth varies by more than
+        two planes — reject pixels whose depth is more than this many planes from the fine
+        winner's: the window borrowed the other side's sharpness (it "bleeds" a few pixels
+        across every step). The fill then takes them from the side the fine winner agrees with.
     """
 
     name: str = "custom"
@@ -126,6 +133,7 @@ class DepthMethod:
     densify: str = "fgs"
     fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 1.0})
     confidence_db: float = 3.0
+    fine_planes: float = 1.5
 
     def __post_init__(self) -> None:
         if self.measure not in MEASURES:
@@ -142,7 +150,7 @@ class DepthMethod:
         if self.densify not in FILLS:
             raise ValueError(f"densify must be one of {', '.join(FILLS)}, got {self.densify!r}")
         for name in ("min_reliability_db", "min_response", "min_fraction", "despeckle_planes", "median_planes", "blend_power",
-                     "confidence_db"):
+                     "confidence_db", "fine_planes"):
             v = getattr(self, name)
             if not np.isfinite(v) or (name != "min_reliability_db" and v < 0):
                 raise ValueError(f"{name} must be a finite number" + ("" if name == "min_reliability_db" else " ≥ 0") + f", got {v!r}")
@@ -169,10 +177,18 @@ class DepthMethod:
         """What the streaming pass depends on: equal keys can share one FocusState."""
         k: Any = self.neighbours or ("auto", self.interpolation in ("gauss-lsq", "centroid", "hybrid"))
         return (self.measure, self.sigma, self.window, self.window_px, self.needs_stats, self.blend_power, self.blend_levels, k,
-                self.registration)
+                self.registration, self.uses_fine)
+
+    @property
+    def uses_fine(self) -> bool:
+        """Whether the streaming pass keeps the fine winner (see ``fine_planes``)."""
+        return self.fine_planes > 0 and self.measure == "tenengrad" and self.window != "none" and self.window_px >= 5
 
     def make_measure(self) -> FocusMeasure:
-        return make_measure(self.measure, self.sigma, window=self.window, window_px=self.window_px)
+        m = make_measure(self.measure, self.sigma, window=self.window, window_px=self.window_px)
+        if self.uses_fine:
+            m.fine_sigma = FINE_SIGMA_HALF_PX  # type: ignore[attr-defined]
+        return m
 
 
 @dataclass
@@ -207,6 +223,10 @@ class RefinedDepth(DepthResult):
             return self.depth_dense_mm
         assert self.depth_sparse_mm is not None
         return self.depth_sparse_mm
+
+
+#: Sigma of the fine window on the measure's half-size grid (1.0 ≈ 2 px of the frame).
+FINE_SIGMA_HALF_PX = 1.0
 
 
 #: Named methods. ``thesis`` is Algorithm 1 as the thesis ran it (per-pixel LoG, winning
@@ -294,7 +314,7 @@ def accumulator(method: str | DepthMethod = DEFAULT_METHOD, *, keep_composite: b
     m = get_method(method)
     k = resolve_neighbours(m, distances_mm, dof_half_dpt=dof_half_dpt)
     return FocusAccumulator(m.make_measure(), keep_composite=keep_composite, stats=m.needs_stats, blend_power=m.blend_power,
-                            blend_levels=m.blend_levels, neighbours=k, second_peak=m.reliability == "second")
+                            blend_levels=m.blend_levels, neighbours=k, second_peak=m.reliability == "second", fine=m.uses_fine)
 
 
 def _plane_coordinate(dpt: np.ndarray, planes_dpt: np.ndarray) -> np.ndarray:
@@ -302,6 +322,30 @@ def _plane_coordinate(dpt: np.ndarray, planes_dpt: np.ndarray) -> np.ndarray:
     # Diopters decrease with the index; np.interp wants increasing x.
     k = np.arange(planes_dpt.size, dtype=np.float64)
     return np.interp(dpt, planes_dpt[::-1], k[::-1]).astype(np.float32)
+
+
+def _bleeding(pc: np.ndarray, fine_index: np.ndarray, keep: np.ndarray | None, window_px: int,
+              max_planes: float) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """Pixels where the window bled across a depth step (see ``DepthMethod.fine_planes``).
+
+    Returns ``((fine_pc, bleeding), keep)``: the fine winner's plane at full size, the
+    bleeding pixels, and ``keep`` without them.
+    """
+    h, w = pc.shape
+    fine_pc = cv2.resize(fine_index, (w, h), interpolation=cv2.INTER_NEAREST).astype(np.float32)
+    k = np.ones((window_px, window_px), np.uint8)
+    # The two sides of a step: the extremes of the reliable depths within one window.
+    big = np.float32(1e6)
+    hi = cv2.dilate(pc if keep is None else np.where(keep, pc, -big), k)
+    lo = cv2.erode(pc if keep is None else np.where(keep, pc, big), k)
+    step = (hi - lo) > np.float32(2.0)
+    # Bleeding: the window's depth is far from the fine winner's, and the fine winner is the
+    # other side of the step (not noise: on weak texture the fine window is noisy).
+    tol = np.float32(1.0)
+    other_side = (np.abs(fine_pc - hi) <= tol) | (np.abs(fine_pc - lo) <= tol)
+    bleeding = step & other_side & (np.abs(pc - fine_pc) > np.float32(max_planes))
+    kept = ~bleeding if keep is None else keep & ~bleeding
+    return (fine_pc, bleeding), kept
 
 
 def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, guide: np.ndarray | None = None,
@@ -372,6 +416,16 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
                 ok = median_outliers(pc, ok, ksize=5, max_diff=m.median_planes)
             outl_ok = cache[qkey] = ok
     keep = outl_ok if outl_ok is not None else rel_ok
+    bleed = None
+    if m.fine_planes > 0 and state.fine_index is not None and m.window != "none":
+        bkey_ = ("bleed", okey, m.fine_planes, m.window_px)
+        hit = cache.get(bkey_)
+        if hit is None:
+            pc = cache.get(("pc", m.interpolation))
+            if pc is None:
+                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
+            hit = cache[bkey_] = _bleeding(pc, state.fine_index, keep, m.window_px, m.fine_planes)
+        bleed, keep = hit
     valid = base.valid & keep if keep is not None else base.valid.copy()
     t3 = time.perf_counter()
     if m.interpolation == "none":
@@ -417,8 +471,13 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             if pc is None:
                 pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
             ok = keep if keep is not None else np.ones(pc.shape, bool)
-            depth_edges = (pc, ok)
-            state_fill = cache.setdefault(("fill-depth", okey), {})
+            if bleed is not None:
+                # A rejected bleeding pixel still says which side it belongs to: its fine winner.
+                fine_pc, where = bleed
+                depth_edges = (np.where(where, fine_pc, pc), ok | where)
+            else:
+                depth_edges = (pc, ok)
+            state_fill = cache.setdefault(("fill-depth", okey, m.fine_planes if bleed is not None else 0.0), {})
             if fill_cache is not None and "guide" in fill_cache:
                 state_fill.setdefault("guide", fill_cache["guide"])
             fill_cache = state_fill

@@ -187,3 +187,41 @@ def test_flat_pixels_take_their_colour_from_the_index_frame_not_black():
     frames = [flat, flat + 10, flat + 20]  # no texture: every response is zero
     r = depth_from_focus(frames, [1.0, 2.0, 3.0], sigma=1.0, min_response=0.0)
     assert (r.index == 0).all() and np.array_equal(r.composite, frames[0])
+
+
+def test_fine_index_finds_the_sharp_frame_pixel_by_pixel_in_either_sweep_direction(rng):
+    """Left half sharp in frame 1, right half in frame 3: the fine winner follows the pixels
+    (the 15 px window bleeds a few pixels across the boundary, the fine one hardly at all)."""
+    from modar.measures import Tenengrad
+
+    h, w = 40, 64
+    tex = (rng.random((h, w)) * 255).astype(np.uint8)
+    tex[:, 32:] = (128 + (tex[:, 32:].astype(np.int16) - 128) // 4).astype(np.uint8)  # weaker on the right
+    sharp = {1: np.s_[:, :32], 3: np.s_[:, 32:]}
+    frames = []
+    for i in range(5):
+        f = cv2.GaussianBlur(tex, (0, 0), 3.0)
+        for j, sl in sharp.items():
+            if i == j:
+                f[sl] = tex[sl]
+        frames.append(f)
+    for order in (1, -1):
+        acc = FocusAccumulator(Tenengrad(window="gauss", window_px=15, fine_sigma=1.0), fine=True)
+        for f, d in list(zip(frames, [100.0, 110.0, 120.0, 130.0, 140.0]))[::order]:
+            acc.add(f, d)
+        st = acc.state()
+        assert st.fine_index is not None and st.fine_index.shape == (h // 2, w // 2)  # the half-size grid
+        assert (st.fine_index[:, 1:15] == 1).mean() > 0.95
+        assert (st.fine_index[:, 18:31] == 3).mean() > 0.95
+        # The strong left texture wins the wide window up to 6 px into the right half (x 32–37);
+        # the fine window gets x 36–37 (half-size column 18) right already.
+        assert (st.index[:, 32:38] == 1).mean() > 0.9
+        assert (st.fine_index[:, 18] == 3).mean() > 0.9
+
+
+def test_fine_needs_a_fine_response_for_every_frame(rng):
+    from modar.measures import Tenengrad
+
+    acc = FocusAccumulator(Tenengrad(window="gauss", window_px=15), fine=True)  # fine_sigma 0: none
+    with pytest.raises(ValueError, match="fine response"):
+        acc.add((rng.random((20, 20)) * 255).astype(np.uint8), 100.0)

@@ -107,3 +107,37 @@ def test_cli_depth_method_options_and_sparse_output(slanted, tmp_path, capsys):
     assert np.array_equal(np.isnan(depth), np.isnan(np.load(tmp_path / "o" / "depth_sparse.npy")))
     assert main(["depth", str(folder), "-o", str(tmp_path / "t"), "-q", "--method", "thesis", "--dense"]) == 2
     assert "does not densify" in capsys.readouterr().err
+
+
+def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng):
+    """A strongly textured near half beside a weakly textured far half, 5 planes apart: the
+    15 px window lends the near depth to ~6 px of the far half; with ``fine_planes`` the
+    pixels the fine (~2 px) window sees sharp on the far plane are rejected as measured and
+    filled from their own side (the 2–3 px the fine window bleeds itself stay)."""
+    import cv2
+
+    from modar.methods import estimate
+
+    h, w, n = 40, 96, 10
+    tex = (rng.random((h, w)) * 255).astype(np.uint8)
+    tex[:, 48:] = (128 + (tex[:, 48:].astype(np.int16) - 128) // 4).astype(np.uint8)
+    near, far = 2, 7
+    frames = []
+    for i in range(n):
+        f = np.empty_like(tex)
+        for sl, k in ((np.s_[:, :48], near), (np.s_[:, 48:], far)):
+            s = 0.8 * abs(i - k)
+            f[sl] = (cv2.GaussianBlur(tex, (0, 0), s) if s > 0 else tex)[sl]
+        frames.append(f)
+    distances = [300.0 + 20.0 * i for i in range(n)]
+    truth = np.where(np.arange(w) < 48, distances[near], distances[far])[None, :].repeat(h, 0)
+    band = np.s_[:, 48:56]
+    refine_err = {}
+    for planes in (0.0, 1.5):
+        m = METHODS["default"].replace(fine_planes=planes)
+        r = estimate(frames, distances, m)
+        refine_err[planes] = float(np.abs(r.depth("dense") - truth)[band].mean())
+        if planes:  # rejected as measured where the fine window sees the far half sharp
+            assert r.valid[:, 52:55].mean() < 0.25 and r.valid[:, 58:].all()
+    assert refine_err[1.5] < 0.7 * refine_err[0.0]
+    assert refine_err[0.0] > 20.0  # the window bled a plane spacing or more on average

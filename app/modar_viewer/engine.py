@@ -511,6 +511,7 @@ class Engine:
         self._stack_id = getattr(self, "_stack_id", 0) + 1
         self._images: dict[int, np.ndarray] = {}
         self._responses: dict[int, np.ndarray] = {}
+        self._fine: dict[int, np.ndarray] = {}  # the measure's fine responses, when it makes them
         self._response_key: tuple | None = None
         # Two separate books: what has been computed (stage -> (key, value)), and what the GUI
         # has been shown (stage -> key). A dropped pass may compute without publishing; the next
@@ -546,11 +547,15 @@ class Engine:
         key = self._measure_key(p)
         if key != self._response_key:
             self._responses = {}  # one sigma at a time: the cache is O(frames · H · W)
+            self._fine = {}
             self._response_key = key
         r = self._responses.get(i)
         if r is None:
             t = time.perf_counter()
             r = measure(to_gray(image)).copy()  # the measure may reuse its buffer: keep our own
+            fine = getattr(measure, "last_fine", None)
+            if fine is not None:  # the fine-window response of the same call (see DepthMethod.fine_planes)
+                self._fine[i] = fine.copy()
             with self._count_lock:  # the helper thread measures too
                 self.measure_calls += 1
             self._responses[i] = r
@@ -750,6 +755,7 @@ class Engine:
         key = self._measure_key(p)
         if key != self._response_key:
             self._responses = {}  # one measure setting at a time: the cache is O(frames · H · W)
+            self._fine = {}
             self._response_key = key
         missing = [i for i in sel if i not in self._responses]
         if len(missing) >= 4:
@@ -781,7 +787,7 @@ class Engine:
                     img = self._image(i, stack, timings)
                     r = self._response(i, img, p, measure, timings)
                 t = time.perf_counter()
-                acc.add_response(r, img, float(distances[i]))
+                acc.add_response(r, img, float(distances[i]), self._fine.get(i))
                 _add(timings, "select_s", t)
         finally:
             for f in ahead.values():  # never leave the helper measuring into this pass' buffers
