@@ -98,9 +98,9 @@ class DepthMethod:
         How unreliable pixels are filled (see :mod:`modar.densify`).
     fill_params : dict
         Keyword arguments of :func:`modar.densify.fill` (e.g. ``{"lam": 30, "sigma_color": 8}``;
-        default ``{"detrend": True, "downscale": 2, "sigma_depth": 1.0}``: fill the residual from
+        default ``{"detrend": True, "downscale": 2, "sigma_depth": 2.0}``: fill the residual from
         the best plane in diopters, at half resolution, and stop the smoothing where the measured
-        depth of two reliable neighbours differs by a plane spacing or more, as it stops at the
+        depth of two reliable neighbours differs by a few plane spacings, as it stops at the
         composite's edges; ``sigma_depth`` 0 = the composite's edges only).
     confidence_db : float
         > 0: measured pixels weigh into the fill from 0 at the threshold to 1 at
@@ -131,7 +131,7 @@ class DepthMethod:
     despeckle_planes: float = 1.0
     median_planes: float = 1.0
     densify: str = "fgs"
-    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 1.0})
+    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 2.0})
     confidence_db: float = 3.0
     fine_planes: float = 1.5
 
@@ -328,22 +328,31 @@ def _bleeding(pc: np.ndarray, fine_index: np.ndarray, keep: np.ndarray | None, w
               max_planes: float) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
     """Pixels where the window bled across a depth step (see ``DepthMethod.fine_planes``).
 
-    Returns ``((fine_pc, bleeding), keep)``: the fine winner's plane at full size, the
-    bleeding pixels, and ``keep`` without them.
+    Worked out on the fine winner's grid (half size; the window there is half as wide) and
+    brought back to full size. Returns ``((fine_pc, bleeding), keep)``: the fine winner's plane
+    at full size, the bleeding pixels, and ``keep`` without them.
     """
     h, w = pc.shape
+    fh, fw = fine_index.shape
     fine_pc = cv2.resize(fine_index, (w, h), interpolation=cv2.INTER_NEAREST).astype(np.float32)
-    k = np.ones((window_px, window_px), np.uint8)
     # The two sides of a step: the extremes of the reliable depths within one window.
     big = np.float32(1e6)
-    hi = cv2.dilate(pc if keep is None else np.where(keep, pc, -big), k)
-    lo = cv2.erode(pc if keep is None else np.where(keep, pc, big), k)
-    step = (hi - lo) > np.float32(2.0)
-    # Bleeding: the window's depth is far from the fine winner's, and the fine winner is the
-    # other side of the step (not noise: on weak texture the fine window is noisy).
+    small = (fw, fh) != (w, h)
+    pcs = cv2.resize(pc, (fw, fh), interpolation=cv2.INTER_NEAREST) if small else pc
+    ks = None if keep is None else (cv2.resize(keep.view(np.uint8), (fw, fh), interpolation=cv2.INTER_NEAREST).view(bool) if small else keep)
+    r = max(1, int(round(window_px * fw / w))) | 1
+    k = np.ones((r, r), np.uint8)
+    hi = cv2.dilate(pcs if ks is None else np.where(ks, pcs, -big), k)
+    lo = cv2.erode(pcs if ks is None else np.where(ks, pcs, big), k)
+    fi = fine_index.astype(np.float32)
+    # Where the fine winner is the other side of a step (not noise: on weak texture the fine
+    # window is noisy) ...
     tol = np.float32(1.0)
-    other_side = (np.abs(fine_pc - hi) <= tol) | (np.abs(fine_pc - lo) <= tol)
-    bleeding = step & other_side & (np.abs(pc - fine_pc) > np.float32(max_planes))
+    candidate = ((hi - lo) > np.float32(2.0)) & ((np.abs(fi - hi) <= tol) | (np.abs(fi - lo) <= tol))
+    if small:
+        candidate = cv2.resize(candidate.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
+    # ... and the window's depth is far from it: the window borrowed that side's sharpness.
+    bleeding = candidate & (np.abs(pc - fine_pc) > np.float32(max_planes))
     kept = ~bleeding if keep is None else keep & ~bleeding
     return (fine_pc, bleeding), kept
 
