@@ -12,12 +12,17 @@ change                      work
 ==========================  ===================================================================
 lens setting                one frame (recorded: cached; live: the lens moves, settles, one grab;
                             simulated: one render) and its response
-measure / window / sigma    every selected frame's response (cached per frame for that choice)
+measure / window / sigma    every selected frame's response (cached per frame for that choice;
+                            measured on the helper thread one frame ahead of the accumulator). A
+                            sigma change keeps the blended composite (it depends on the frames,
+                            the measure's kind and window) and so the fill's guide
 sweep range / planes        the method's accumulator over the cached responses (no focus measure)
 method (streaming part)     the accumulator again (``DepthMethod.streaming_key``); responses reused
                             when measure, sigma and window stay
-threshold / reliability /   :func:`modar.methods.refine` from the cached FocusState (the peak fit
-interpolation / densify     is cached on the state) + cloud + pictures
+threshold / reliability /   :func:`modar.methods.refine` from the cached FocusState (the peak fit,
+interpolation / densify     reliability, outlier and bleeding masks and the fill's factorisation
+                            are cached on the state: a threshold costs a mask and a re-fill) +
+                            cloud + pictures (the depth picture on the helper thread)
 dense | sparse              cloud + pictures (both maps come from the same refine)
 colormap / depth range      pictures (+ cloud colours when colouring by depth)
 max points / colour by      cloud + overhead picture
