@@ -38,7 +38,10 @@ Then made cheap (240 stacks of the textured / edges / low-texture groups; dense 
 spacings): two FGS iterations instead of three, 0.1244 / 0.621 / 0.559 vs 0.1244 / 0.622 / 0.560;
 filling at half resolution (``downscale=2``), 0.1232 / 0.629 / 0.554; the factorisation cached
 per guide; lines of ≥ 96 samples solved by a partitioned solver. Re-filling the demo after a
-threshold change: 60 ms → ~8 ms on one core.
+threshold change: 60 ms → ~8 ms on one core. ``depth_edges`` makes the smoother stop at steps of
+the measured depth too (the composite shows none where one textured surface stands before
+another): edges 0.629 → 0.548, textured 0.1232 → 0.1198 planes (``sigma_depth`` 1; the default
+method uses 2, which costs the demo room less).
 """
 
 from __future__ import annotations
