@@ -163,7 +163,9 @@ class FocusAccumulator:
     fine : bool
         Also keep the winning plane of the measure's fine response (``measure.last_fine`` after
         each call, or the ``fine`` argument of :meth:`add_response`) in
-        :attr:`FocusState.fine_index` (~0.1 ms per 728×544 frame on the half-size grid).
+        :attr:`FocusState.fine_index` (~0.1 ms per 728×544 frame on the half-size grid). When
+        the first frame brings none, there is no fine index (``None``); a frame without one
+        after frames with one is an error.
 
     Examples
     --------
@@ -188,6 +190,7 @@ class FocusAccumulator:
         self.measure = measure if measure is not None else LoG()
         self.fine = bool(fine)
         self._fbest: np.ndarray | None = None
+        self._fine_off = False  # fine=True, but the first frame came without a fine response
         self.keep_composite = keep_composite
         self.stats = bool(stats)
         self.second_peak = bool(second_peak)
@@ -353,13 +356,16 @@ class FocusAccumulator:
 
     def _fold_fine(self, fine: np.ndarray | None, n: int, distance_mm: float) -> None:
         """Running best of the fine response (its own grid). Every frame must bring one."""
+        if self._fine_off:
+            return
         if fine is None:
-            raise ValueError(f"frame {n}: no fine response (fine=True needs a measure that leaves one in last_fine, "
-                             "e.g. Tenengrad(fine_sigma=1), or add_response(..., fine=...) for every frame)")
+            if self._fbest is None:  # the measure makes none (e.g. a frame too small to decimate)
+                self._fine_off = True
+                return
+            raise ValueError(f"frame {n}: no fine response, the earlier frames had one (fine=True needs one for "
+                             "every frame: a measure that leaves it in last_fine, or add_response(..., fine=...))")
         fine = np.asarray(fine)
         if self._fbest is None:
-            if n > 0:
-                raise ValueError(f"frame {n}: a fine response only from this frame on (fine=True needs one for every frame)")
             self._fbest = np.zeros(fine.shape, fine.dtype)
             self._findex = np.zeros(fine.shape, np.uint16)
             self._fconst = np.empty(fine.shape, np.uint16)

@@ -246,6 +246,7 @@ class Tenengrad(WindowedMeasure):
 
     def __call__(self, gray: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         gray = self._check(gray, "tenengrad")
+        self.last_fine = None  # only the decimated path below makes one
         h, w = gray.shape
         out = self._out(out, (h, w), np.uint16)
         e = self._energy(gray)

@@ -219,9 +219,17 @@ def test_fine_index_finds_the_sharp_frame_pixel_by_pixel_in_either_sweep_directi
         assert (st.fine_index[:, 18] == 3).mean() > 0.9
 
 
-def test_fine_needs_a_fine_response_for_every_frame(rng):
+def test_fine_without_fine_responses_has_no_fine_index_and_a_gap_is_an_error(rng):
     from modar.measures import Tenengrad
 
+    frames = [(rng.random((20, 20)) * 255).astype(np.uint8) for _ in range(3)]
     acc = FocusAccumulator(Tenengrad(window="gauss", window_px=15), fine=True)  # fine_sigma 0: none
-    with pytest.raises(ValueError, match="fine response"):
-        acc.add((rng.random((20, 20)) * 255).astype(np.uint8), 100.0)
+    for f, d in zip(frames, (100.0, 110.0, 120.0)):
+        acc.add(f, d)
+    assert acc.state().fine_index is None
+    m = Tenengrad(window="gauss", window_px=15, fine_sigma=1.0)
+    acc = FocusAccumulator(m, fine=True)
+    r0 = m(frames[0]).copy()
+    acc.add_response(r0, frames[0], 100.0, m.last_fine.copy())
+    with pytest.raises(ValueError, match="frame 1: no fine response"):
+        acc.add_response(r0, frames[1], 110.0, None)

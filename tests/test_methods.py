@@ -141,3 +141,12 @@ def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng):
             assert r.valid[:, 52:55].mean() < 0.25 and r.valid[:, 58:].all()
     assert refine_err[1.5] < 0.7 * refine_err[0.0]
     assert refine_err[0.0] > 20.0  # the window bled a plane spacing or more on average
+
+
+def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
+    """Below 8 px Tenengrad does not decimate and leaves no fine response: no fine check, no error."""
+    from modar.methods import estimate
+
+    frames = [(rng.random((6, 6)) * 255).astype(np.uint8) for _ in range(4)]
+    r = estimate(frames, [100.0, 110.0, 120.0, 130.0], "default")
+    assert r.depth_mm.shape == (6, 6) and np.isfinite(r.depth_mm).all()
