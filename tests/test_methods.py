@@ -147,6 +147,10 @@ def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
     """Below 8 px Tenengrad does not decimate and leaves no fine response: no fine check, no error."""
     from modar.methods import estimate
 
-    frames = [(rng.random((6, 6)) * 255).astype(np.uint8) for _ in range(4)]
+    import cv2
+
+    tex = (rng.random((6, 6)) * 255).astype(np.uint8)
+    frames = [cv2.GaussianBlur(tex, (0, 0), s) if s else tex for s in (1.5, 0.0, 1.5, 3.0)]
     r = estimate(frames, [100.0, 110.0, 120.0, 130.0], "default")
-    assert r.depth_mm.shape == (6, 6) and np.isfinite(r.depth_mm).all()
+    assert r.depth_mm.shape == (6, 6)
+    assert np.nanmedian(r.depth_sparse_mm) == pytest.approx(110.0, abs=10.0)
