@@ -384,57 +384,59 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     t0 = time.perf_counter()
     base = finalize(state, min_response=m.min_response, min_fraction=m.min_fraction)
     t1 = time.perf_counter()
-    # The peak fit depends on the state and the interpolation only: kept on the state, so a
-    # new threshold or densification (the viewer's sliders) does not fit again.
+    # Everything that does not move with the thresholds is kept on the state — the peak fit
+    # (state and interpolation only), the reliability, the pixels the fit leaves finite, those
+    # above the reliability threshold, the plane coordinates — so a new threshold or fill (the
+    # viewer's sliders) fits nothing again. ``None`` is a cached value too ("every pixel").
     cache = state.__dict__.setdefault("_refine_cache", {})
-    fit = cache.get(("fit", m.interpolation))
-    if fit is None:
-        fit = cache[("fit", m.interpolation)] = fit_peak(state, interpolation=m.interpolation)
-    rel = cache.get(("rel", m.reliability))
-    if rel is None:
-        rel = cache[("rel", m.reliability)] = reliability_db(state, kind=m.reliability)
-    # Everything that does not move with the thresholds is cached on the state: the pixels the
-    # fit leaves finite, those above the reliability threshold, the fill's confidence ramp.
-    fkey = ("finite", m.interpolation)
-    finite = cache.get(fkey)
-    if finite is None:
+
+    def cached(key: tuple, make: Callable[[], Any]) -> Any:
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
+
+    fit = cached(("fit", m.interpolation), lambda: fit_peak(state, interpolation=m.interpolation))
+    rel = cached(("rel", m.reliability), lambda: reliability_db(state, kind=m.reliability))
+
+    def finite_mask() -> np.ndarray | None:
         ok = np.isfinite(fit.dpt) & np.isfinite(fit.depth_mm)
-        finite = cache[fkey] = None if ok.all() else ok
-    # The peak's own quality: finite fit, reliability above its threshold.
+        return None if ok.all() else ok
+
+    finite = cached(("finite", m.interpolation), finite_mask)
+
+    def reliable() -> np.ndarray | None:
+        if m.reliability == "none":
+            return finite
+        above = rel >= np.float32(m.min_reliability_db)
+        return above if finite is None else above & finite
+
     okey = ("rel_ok", m.interpolation, m.reliability, float(m.min_reliability_db))
-    rel_ok = cache.get(okey)
-    if rel_ok is None:
-        rel_ok = cache[okey] = finite if m.reliability == "none" else (
-            rel >= np.float32(m.min_reliability_db) if finite is None else (rel >= np.float32(m.min_reliability_db)) & finite)
+    rel_ok = cached(okey, reliable)
     t2 = time.perf_counter()
     planes_dpt = plane_diopters(state.distances_mm)
+
+    def plane_coordinate() -> np.ndarray:
+        return cached(("pc", m.interpolation), lambda: _plane_coordinate(fit.dpt, planes_dpt))
+
     # Outliers are judged among the reliable pixels, before the response floor (the thesis'
     # threshold, the viewer's slider): moving the floor then costs one mask, not the filters.
     outl_ok = None
     if m.despeckle_px > 0 or m.median_planes > 0:
-        qkey = ("outliers", okey, m.despeckle_px, m.despeckle_planes, m.median_planes)
-        outl_ok = cache.get(qkey)
-        if outl_ok is None:
-            pc = cache.get(("pc", m.interpolation))
-            if pc is None:
-                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
+        def outliers_removed() -> np.ndarray:
+            pc = plane_coordinate()
             ok = np.ones(pc.shape, bool) if rel_ok is None else rel_ok
             if m.despeckle_px > 0:
                 ok = despeckle(pc, ok, max_size=int(m.despeckle_px), max_diff=m.despeckle_planes, quantum=1.0 / 16.0)
             if m.median_planes > 0:
                 ok = median_outliers(pc, ok, ksize=5, max_diff=m.median_planes)
-            outl_ok = cache[qkey] = ok
+            return ok
+
+        outl_ok = cached(("outliers", okey, m.despeckle_px, m.despeckle_planes, m.median_planes), outliers_removed)
     keep = outl_ok if outl_ok is not None else rel_ok
     bleed = None
     if m.fine_planes > 0 and state.fine_index is not None and m.window != "none":
-        bkey_ = ("bleed", okey, m.fine_planes, m.window_px)
-        hit = cache.get(bkey_)
-        if hit is None:
-            pc = cache.get(("pc", m.interpolation))
-            if pc is None:
-                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
-            hit = cache[bkey_] = _bleeding(pc, state.fine_index, keep, m.window_px, m.fine_planes)
-        bleed, keep = hit
+        bleed, keep = cached(("bleed", okey, m.fine_planes, m.window_px),
+                             lambda: _bleeding(plane_coordinate(), state.fine_index, keep, m.window_px, m.fine_planes))
     valid = base.valid & keep if keep is not None else base.valid.copy()
     t3 = time.perf_counter()
     if m.interpolation == "none":
@@ -442,10 +444,8 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         sparse = np.where(valid, lut[state.index], np.float32(np.nan))
     else:
         sparse = np.where(valid, fit.depth_mm, np.float32(np.nan))
-    ukey = ("unc", m.interpolation, m.reliability == "floor")
-    unc = cache.get(ukey)
-    if unc is None:
-        unc = cache[ukey] = uncertainty_mm(fit, rel if m.reliability == "floor" else None)
+    unc = cached(("unc", m.interpolation, m.reliability == "floor"),
+                 lambda: uncertainty_mm(fit, rel if m.reliability == "floor" else None))
     unc = np.where(valid, unc, np.float32(np.nan))
     dense = None
     if m.densify != "none":
@@ -460,11 +460,11 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             if fill_cache is not None:
                 fill_cache["guide"] = g
         if m.confidence_db > 0 and m.reliability != "none":
-            rkey = ("ramp", m.reliability, m.min_reliability_db, m.confidence_db)
-            ramp = cache.get(rkey)
-            if ramp is None:
-                ramp = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
-                ramp = cache[rkey] = np.maximum(ramp, np.float32(0.02)).astype(np.float32)
+            def soft_weight() -> np.ndarray:
+                r = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
+                return np.maximum(r, np.float32(0.02)).astype(np.float32)
+
+            ramp = cached(("ramp", m.reliability, m.min_reliability_db, m.confidence_db), soft_weight)
             conf = np.where(valid, ramp, np.float32(0.0))
         else:
             conf = valid.astype(np.float32)
@@ -476,9 +476,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             # Depth-edge aware: the smoother's weights also fall where the measured depth jumps
             # between two reliable pixels (the composite may show no edge there). They depend on
             # this state's fit, so the factorisation is kept on the state, not in a shared cache.
-            pc = cache.get(("pc", m.interpolation))
-            if pc is None:
-                pc = cache[("pc", m.interpolation)] = _plane_coordinate(fit.dpt, planes_dpt)
+            pc = plane_coordinate()
             ok = keep if keep is not None else np.ones(pc.shape, bool)
             if bleed is not None:
                 # A rejected bleeding pixel still says which side it belongs to: its fine winner.
