@@ -547,13 +547,18 @@ class Engine:
         """What a per-frame response depends on."""
         return (p.measure, float(p.sigma), p.window, int(p.window_px))
 
-    def _response(self, i: int, image: np.ndarray, p: Params, measure, timings: dict[str, float]) -> np.ndarray:
-        """The cached focus response of stack frame ``i`` for the current measure, sigma and window."""
+    def _use_measure(self, p: Params) -> None:
+        """Point the response caches at ``p``'s measure setting (one at a time: they are
+        O(frames · H · W)); a new setting empties them."""
         key = self._measure_key(p)
         if key != self._response_key:
-            self._responses = {}  # one sigma at a time: the cache is O(frames · H · W)
+            self._responses = {}
             self._fine = {}
             self._response_key = key
+
+    def _response(self, i: int, image: np.ndarray, p: Params, measure, timings: dict[str, float]) -> np.ndarray:
+        """The cached focus response of stack frame ``i`` for the current measure, sigma and window."""
+        self._use_measure(p)
         r = self._responses.get(i)
         if r is None:
             t = time.perf_counter()
@@ -757,11 +762,7 @@ class Engine:
         reuse = method.blend_power > 0 and blend is not None and blend[0] == bkey
         if reuse:
             method = method.replace(blend_power=0.0)  # this pass folds the depth part only
-        key = self._measure_key(p)
-        if key != self._response_key:
-            self._responses = {}  # one measure setting at a time: the cache is O(frames · H · W)
-            self._fine = {}
-            self._response_key = key
+        self._use_measure(p)  # before the helper thread touches the caches
         missing = [i for i in sel if i not in self._responses]
         if len(missing) >= 4:
             self._publish({"status": dataclasses.replace(self._view.status, busy=f"computing the focus measure of {len(missing)} frames…")})
