@@ -231,14 +231,20 @@ class _Rows:
 _BAND_PX = 1 << 16
 
 
-def _wide_offsets(state: FocusState, D: np.ndarray, idx: np.ndarray, kinds: tuple[str, ...]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """:func:`_wide_offsets_band` over bands of rows (the fits are per pixel)."""
-    h, w = idx.shape
-    step = max(1, _BAND_PX // max(1, w))
-    if h <= step:
-        return _wide_offsets_band(state, D, idx, kinds)
-    parts = [_wide_offsets_band(_Rows(state, y, y + step), D, idx[y:y + step], kinds) for y in range(0, h, step)]
-    return {k: tuple(np.concatenate([p[k][i] for p in parts]) for i in range(3)) for k in parts[0]}  # type: ignore[misc]
+def _evenly_spaced(D: np.ndarray) -> bool:
+    """Whether the planes are evenly spaced in diopters (to 1e-4 of the spacing: float32
+    diopters of an even sweep differ by ~1e-6)."""
+    d = np.diff(D)
+    return bool(d.size > 0 and np.all(np.abs(d - d[0]) <= 1e-4 * abs(d[0])) and d[0] != 0)
+
+
+def _band_fits(state: FocusState, D: np.ndarray, kinds: tuple[str, ...]):
+    """The per-band fitter: :func:`_wide_offsets_uniform` for evenly spaced planes, else
+    :func:`_wide_offsets_band`."""
+    if _evenly_spaced(D):
+        n = D.size
+        return lambda st, ix: _wide_offsets_uniform(st, n, ix, kinds)
+    return lambda st, ix: _wide_offsets_band(st, D, ix, kinds)
 
 
 def _wide_offsets_band(state: FocusState | _Rows, D: np.ndarray, idx: np.ndarray, kinds: tuple[str, ...]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -322,30 +328,151 @@ def _wide_offsets_band(state: FocusState | _Rows, D: np.ndarray, idx: np.ndarray
     return out
 
 
-def _peak(x0: np.ndarray, spacing: np.ndarray, off: np.ndarray, ok: np.ndarray, c3: np.ndarray, kind: str) -> PeakFit:
-    mu = (x0 - off * spacing).astype(np.float32)
-    curv = np.maximum(c3, 0.0).astype(np.float32)
+def _wide_offsets_uniform(state: FocusState | _Rows, n: int, idx: np.ndarray, kinds: tuple[str, ...]) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`_wide_offsets_band` for planes evenly spaced in diopters, where sample ``j`` sits
+    at ``x = j`` local spacings for every pixel: no per-pixel positions, each sample is paired
+    with its mirror ``−j`` (present together), and the least-squares sums are taken at
+    ``x / K`` (values in [−1, 1] keep the 3×3 solve well conditioned in float32). Same results
+    as the general path to ~1e-4 plane spacings, about twice as fast."""
+    K = 1 + len(state.more_prev)
+    shape = idx.shape
+    f32 = np.float32
+    f0 = state.best.astype(f32)
+    reach = np.minimum(np.minimum(idx, n - 1 - idx), K)
+    partial = bool((reach < K).any())
+    pairs = []
+    for j in range(1, K + 1):
+        a, b = (state.next, state.prev) if j == 1 else (state.more_next[j - 2], state.more_prev[j - 2])
+        fa, fb = a.astype(f32), b.astype(f32)
+        if partial:
+            # A pixel whose reach is below j has neither sample (zero weight in both fits).
+            pres = (reach >= j).astype(f32)
+            fa *= pres
+            fb *= pres
+            pairs.append((j, fa, fb, pres))
+        else:
+            pairs.append((j, fa, fb, None))
+    out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    tmp = np.empty(shape, f32)
+    if "centroid" in kinds:
+        # Σ x·(f − min) over the samples: the minimum cancels between mirror samples.
+        fmin = f0.copy()
+        tot = f0.copy()
+        cnt = np.ones(shape, f32)
+        num = np.zeros(shape, f32)
+        big = f32(np.inf)
+        for j, fa, fb, pres in pairs:
+            np.minimum(fa, fb, out=tmp)
+            if pres is not None:
+                tmp[pres == 0] = big
+                cnt += f32(2.0) * pres
+            else:
+                cnt += f32(2.0)
+            np.minimum(fmin, tmp, out=fmin)
+            tot += fa
+            tot += fb
+            np.subtract(fa, fb, out=tmp)
+            tmp *= f32(j)
+            num += tmp
+        cnt *= fmin
+        tot -= cnt
+        ok = tot > 0
+        np.maximum(tot, _TINY, out=tot)
+        np.divide(num, tot, out=num)
+        num[~ok] = 0.0
+        out["centroid"] = (num, ok, _curv3(state.prev.astype(f32), f0, state.next.astype(f32)))
+    if "gauss-lsq" in kinds:
+        # Weighted least squares of ln r = a + b·u + c·u² (u = x/K, r = f/f0, weights r²).
+        inv0 = f32(1.0) / np.maximum(f0, _TINY)
+        S0 = np.ones(shape, f32)
+        S1, S2, S3, S4, T0, T1, T2 = (np.zeros(shape, f32) for _ in range(7))
+        count = (f0 > 0).astype(f32)
+        w2 = [np.empty(shape, f32) for _ in range(2)]
+        wy2 = [np.empty(shape, f32) for _ in range(2)]
+        p, m = np.empty(shape, f32), np.empty(shape, f32)
+        for j, fa, fb, _ in pairs:
+            for f, w, wy in ((fa, w2[0], wy2[0]), (fb, w2[1], wy2[1])):
+                np.multiply(f, inv0, out=tmp)  # r (0 where absent)
+                count += tmp > 0
+                np.multiply(tmp, tmp, out=w)
+                np.maximum(tmp, f32(1e-3), out=tmp)
+                np.log(tmp, out=tmp)
+                np.multiply(w, tmp, out=wy)
+            u = f32(j / K)
+            u2 = u * u
+            np.add(w2[0], w2[1], out=p)
+            np.subtract(w2[0], w2[1], out=m)
+            S0 += p
+            S1 += u * m
+            S2 += u2 * p
+            S3 += (u * u2) * m
+            S4 += (u2 * u2) * p
+            np.add(wy2[0], wy2[1], out=p)
+            np.subtract(wy2[0], wy2[1], out=m)
+            T0 += p
+            T1 += u * m
+            T2 += u2 * p
+        # Cramer's rule; det cancels in the vertex −b/(2c) = −db/(2·dc).
+        m22 = S2 * S4 - S3 * S3
+        m12 = S1 * S4 - S3 * S2
+        m11 = S1 * S3 - S2 * S2
+        det = S0 * m22 - S1 * m12 + S2 * m11
+        db = S0 * (T1 * S4 - S3 * T2) - T0 * m12 + S2 * (S1 * T2 - T1 * S2)
+        dc = S0 * (S2 * T2 - T1 * S3) - S1 * (S1 * T2 - T1 * S2) + T0 * m11
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok = (count >= 3) & (det > f32(1e-6) * S0 * S0 * S0) & (dc < 0)
+            off = np.where(ok, f32(-0.5 * K) * db / dc, f32(0.0)).astype(f32)
+            c3 = np.where(ok, f32(-2.0 / (K * K)) * dc / det, f32(0.0)).astype(f32)
+        out["gauss-lsq"] = (off, ok, c3)
+    for k, (off, ok, c3) in out.items():
+        out[k] = (np.clip(off, -float(K), float(K)).astype(f32), ok, c3)
+    return out
+
+
+def _peak_into(out: PeakFit, rows: slice, x0: np.ndarray, spacing: np.ndarray, off: np.ndarray, ok: np.ndarray,
+               c3: np.ndarray) -> None:
+    """Write one band's peak (position, depth, curvature, width) into ``out``'s arrays."""
+    mu = x0 - off * spacing
+    out.dpt[rows] = mu
+    out.depth_mm[rows] = _to_mm(mu)
+    out.offset_planes[rows] = off
+    curv = np.maximum(c3, np.float32(0.0))
+    out.curvature[rows] = curv
     with np.errstate(divide="ignore"):
-        width = np.where(curv > 0, 1.0 / np.sqrt(np.maximum(curv, 1e-12)), np.inf).astype(np.float32)
-    return PeakFit(mu, _to_mm(mu), off.astype(np.float32), curv, width, spacing.astype(np.float32), ok, kind)
+        out.width_planes[rows] = np.where(curv > 0, np.float32(1.0) / np.sqrt(np.maximum(curv, np.float32(1e-12))), np.float32(np.inf))
+    out.interpolated[rows] = ok
 
 
 def _fit_wide(state: FocusState, D: np.ndarray, idx: np.ndarray, x0: np.ndarray, spacing: np.ndarray, kind: str) -> PeakFit:
-    """Peak fits over the winner and every kept neighbour (2K+1 samples, fewer at the ends)."""
-    if kind != "hybrid":
-        off, ok, c3 = _wide_offsets(state, D, idx, (kind,))[kind]
-        return _peak(x0, spacing, off, ok, c3, kind)
+    """Peak fits over the winner and every kept neighbour (2K+1 samples, fewer at the ends),
+    band by band of rows: each band's dozens of float32 temporaries stay in cache (see
+    :data:`_BAND_PX`) and its results go straight into the full-size arrays."""
+    shape = idx.shape
+    out = PeakFit(*(np.empty(shape, np.float32) for _ in range(5)), spacing.astype(np.float32),
+                  np.empty(shape, bool), kind)
     # The least-squares Gaussian over-shoots away from the planes where the curve is flatter
     # than a Gaussian, the centroid is pulled towards them: their mean cancels most of both
     # biases (measured on the benchmark scenes, see RESULTS-accuracy.md). With one sample on
     # each side the centroid above their minimum is degenerate (the minimum gets no weight):
-    # there the 3-point Gaussian alone.
-    fits = _wide_offsets(state, D, idx, ("gauss-lsq", "centroid"))
-    (oa, ka, ca), (ob, kb, _) = fits["gauss-lsq"], fits["centroid"]
+    # there the least-squares Gaussian alone.
+    kinds = ("gauss-lsq", "centroid") if kind == "hybrid" else (kind,)
+    fits = _band_fits(state, D, kinds)
     n = D.size
-    both = ka & kb & (np.minimum(idx, n - 1 - idx) >= 2)
-    off = np.where(both, 0.5 * (oa + ob), np.where(ka, oa, ob)).astype(np.float32)
-    return _peak(x0, spacing, off, ka | kb, ca, "hybrid")
+    h, w = shape
+    step = max(1, _BAND_PX // max(1, w))
+    for y in range(0, h, step):
+        rows = slice(y, min(h, y + step))
+        ix = idx[rows]
+        f = fits(state if h <= step else _Rows(state, y, y + step), ix)
+        if kind == "hybrid":
+            (oa, ka, ca), (ob, kb, _) = f["gauss-lsq"], f["centroid"]
+            both = ka & kb & (np.minimum(ix, n - 1 - ix) >= 2)
+            off = np.where(both, np.float32(0.5) * (oa + ob), np.where(ka, oa, ob))
+            ok, c3 = ka | kb, ca
+        else:
+            off, ok, c3 = f[kind]
+        _peak_into(out, rows, x0[rows], out.spacing_dpt[rows], off, ok, c3)
+    return out
 
 
 def _curv3(fm: np.ndarray, f0: np.ndarray, fp: np.ndarray) -> np.ndarray:

@@ -62,6 +62,36 @@ def test_wide_fits_recover_a_flat_topped_curve(kind):
     assert abs(float(wide.dpt[0, 0]) - truth) < abs(float(three.dpt[0, 0]) - truth)
 
 
+def test_evenly_spaced_fast_path_matches_the_general_fits(rng):
+    # Random focus curves (winners everywhere, the ends included) on an even sweep: the paired,
+    # float32 path for evenly spaced planes gives the general path's fits.
+    from modar import refine as R
+
+    n, K, h, w = 12, 4, 30, 40
+    dpt = 3.0 - 0.125 * np.arange(n)
+    mu = rng.uniform(-0.4, n - 0.6, (h, w))
+    width = rng.uniform(1.0, 4.0, (h, w))
+    k = np.arange(n)[:, None, None]
+    full = (200 * np.exp(-((k - mu) ** 2) / (2 * width**2)) + rng.uniform(0, 3, (n, h, w))).astype(np.float32)
+    full = np.round(full).astype(np.uint16)
+    idx = np.argmax(full, 0)
+    take = lambda j: np.where((idx + j >= 0) & (idx + j < n), np.take_along_axis(full, np.clip(idx + j, 0, n - 1)[None], 0)[0], 0).astype(np.uint16)  # noqa: E731
+    st = FocusState(best=take(0), index=idx.astype(np.uint8), prev=take(-1), next=take(1), composite=None,
+                    distances_mm=list(1000.0 / dpt), scale=1.0, measure="test",
+                    more_prev=[take(-j) for j in range(2, K + 1)], more_next=[take(j) for j in range(2, K + 1)])
+    D = R.plane_diopters(st.distances_mm).astype(np.float32).astype(np.float64)
+    assert R._evenly_spaced(D) and not R._evenly_spaced(D * np.linspace(1.0, 1.01, n))
+    general = R._wide_offsets_band(st, D, idx, ("gauss-lsq", "centroid"))
+    fast = R._wide_offsets_uniform(st, n, idx, ("gauss-lsq", "centroid"))
+    for kind in ("gauss-lsq", "centroid"):
+        (oa, ka, ca), (ob, kb, cb) = general[kind], fast[kind]
+        assert (ka == kb).mean() > 0.998, kind
+        both = ka & kb
+        assert np.abs(oa - ob)[both].max() < 2e-3, kind
+        assert np.allclose(ca[both], cb[both], rtol=1e-3, atol=1e-5), kind
+    assert (idx == 0).any() and (idx == n - 1).any()  # the one-sided ends were exercised
+
+
 def test_wide_fit_keeps_a_symmetric_window_at_the_ends():
     dpt = 3.0 - 0.1 * np.arange(10)
     curve = 80 * np.exp(-((np.arange(10) - 0.8) ** 2) / 2.0)
