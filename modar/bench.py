@@ -16,6 +16,12 @@ Metrics (all against the ground truth, over the pixels where both are known)
     3×3-finite-difference Hessian of the error map ``e`` (plane spacings), over pixels on smooth
     ground truth (no discontinuity in the 5×5 neighbourhood) whose neighbours all have a
     depth. 0 is a surface as smooth as the truth; the clip caps what one outlier can add.
+    ``MAE surf`` / ``MAE edge`` split the MAE in plane spacings between the *surface* and the
+    *edge band*: the pixels within :data:`EDGE_BAND_PX` of a depth discontinuity of the ground
+    truth (a jump of more than one plane spacing between neighbours), in the spirit of the
+    region masks of the Middlebury stereo benchmark. A focus window straddling a discontinuity
+    mixes the two depths, so the edge band says how far and how badly a method bleeds; the
+    surface says how well it measures everything else.
     ``ms/frame`` is the streaming part (focus measure + running best + statistics) per frame,
     with OpenCV on one thread; ``refine ms`` is everything after the sweep (fit, reliability,
     outliers, densification) for the whole map.
@@ -41,7 +47,9 @@ from .register import reference_truth
 __all__ = [
     "NOISE_LEVELS",
     "BenchCase",
+    "EDGE_BAND_PX",
     "plane_errors",
+    "edge_band",
     "bumpiness",
     "evaluate",
     "simulated_cases",
@@ -92,6 +100,41 @@ def plane_errors(depth_mm: np.ndarray, truth_mm: np.ndarray, distances_mm: Seque
     return out.astype(np.float32)
 
 
+#: Half width of the edge band around a ground-truth depth discontinuity (pixels): about the
+#: radius of the default focus window (15 px).
+EDGE_BAND_PX = 8
+
+
+def edge_band(truth_mm: np.ndarray, distances_mm: Sequence[float], *, band_px: int = EDGE_BAND_PX) -> np.ndarray:
+    """Pixels within ``band_px`` (Chebyshev distance) of a depth discontinuity of ``truth_mm``:
+    two neighbouring pixels (horizontal or vertical) whose depths differ by more than one
+    local plane spacing in diopters. Unknown depths (NaN, ≤ 0) make no discontinuity."""
+    D = plane_diopters(distances_mm)
+    Ds = np.sort(D)
+    gaps = np.diff(Ds)
+    mids = 0.5 * (Ds[1:] + Ds[:-1])
+    t = truth_mm.astype(np.float64)
+    known = np.isfinite(t) & (t > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(known, 1000.0 / np.where(known, t, 1.0), np.nan)
+    def steps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore"):
+            mid = np.nan_to_num(0.5 * (a + b))
+            spacing = np.interp(mid, mids, gaps) if gaps.size > 1 else np.full(mid.shape, gaps[0])
+            return np.abs(a - b) > spacing  # False where either is unknown (NaN)
+
+    jump = np.zeros(t.shape, bool)
+    jx, jy = steps(d[:, 1:], d[:, :-1]), steps(d[1:], d[:-1])
+    jump[:, 1:] |= jx
+    jump[:, :-1] |= jx
+    jump[1:] |= jy
+    jump[:-1] |= jy
+    if band_px > 0 and jump.any():
+        k = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+        jump = cv2.dilate(jump.view(np.uint8), k).view(bool)
+    return jump
+
+
 def bumpiness(err_planes: np.ndarray, truth_mm: np.ndarray, distances_mm: Sequence[float], *, clip: float = 0.05) -> float | None:
     """HCI-style bumpiness of an error map in plane spacings (see the module docstring)."""
     e = err_planes.astype(np.float64)
@@ -119,6 +162,9 @@ def evaluate(depth_mm: np.ndarray, truth_mm: np.ndarray, distances_mm: Sequence[
     e["mae_planes"] = float(np.mean(np.abs(ep[ok]))) if ok.any() else None
     e["rmse_planes"] = float(np.sqrt(np.mean(ep[ok] ** 2))) if ok.any() else None
     e["median_planes"] = float(np.median(np.abs(ep[ok]))) if ok.any() else None
+    band = edge_band(truth_mm, distances_mm)
+    for key, sel in (("mae_surface_planes", ok & ~band), ("mae_edge_planes", ok & band)):
+        e[key] = float(np.mean(np.abs(ep[sel]))) if sel.any() else None
     e["bumpiness"] = bumpiness(ep, truth_mm, distances_mm)
     e["fill"] = float(np.isfinite(depth_mm).mean())
     return e
@@ -313,7 +359,8 @@ def run(
 
 _COLS = [
     ("MAE mm", "mae_mm", "{:.1f}"), ("RMSE mm", "rmse_mm", "{:.1f}"), ("MAE pl", "mae_planes", "{:.3f}"),
-    ("RMSE pl", "rmse_planes", "{:.3f}"), ("AbsRel", "absrel", "{:.4f}"), ("δ<1.25", "delta_1.25", "{:.3f}"),
+    ("RMSE pl", "rmse_planes", "{:.3f}"), ("MAE surf", "mae_surface_planes", "{:.3f}"),
+    ("MAE edge", "mae_edge_planes", "{:.3f}"), ("AbsRel", "absrel", "{:.4f}"), ("δ<1.25", "delta_1.25", "{:.3f}"),
     ("bump", "bumpiness", "{:.2f}"), ("fill", "fill", "{:.3f}"), ("ms/frame", "stream_ms_per_frame", "{:.2f}"),
     ("refine ms", "refine_ms", "{:.1f}"),
 ]

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from modar.bench import bumpiness, evaluate, format_tables, plane_errors, run, simulated_cases, stack_case, summarise
+from modar.bench import bumpiness, edge_band, evaluate, format_tables, plane_errors, run, simulated_cases, stack_case, summarise
 from modar.cli import main
 from modar.simulate import render_scene, simulate_stack
 
@@ -31,6 +31,23 @@ def test_bumpiness_is_zero_for_exact_depth_and_grows_with_noise(rng):
     assert 0 < b <= 5.0
     e = evaluate(noisy, truth, dist)
     assert {"mae_mm", "rmse_mm", "mae_planes", "rmse_planes", "absrel", "delta_1.25", "bumpiness", "fill"} <= set(e)
+
+
+def test_edge_band_surrounds_depth_steps_only():
+    dist = [300.0, 400.0, 500.0, 600.0]
+    truth = np.full((30, 60), 400.0, np.float32)
+    truth[:, 30:] = 600.0  # a two-plane step at column 30
+    truth[:, :10] = np.linspace(395.0, 405.0, 10)[None]  # a gentle slope: no step
+    truth[0, 0] = np.nan
+    band = edge_band(truth, dist, band_px=3)
+    assert band[:, 26:34].all() and not band[:, :26].any() and not band[:, 34:].any()
+    assert not edge_band(np.full((10, 10), 500.0), dist).any()
+    est = truth.copy()
+    est[:, 27:30] = 600.0  # three columns bled across the step
+    e = evaluate(est, truth, dist)
+    assert e["mae_surface_planes"] == 0.0 and e["mae_edge_planes"] > 0.1
+    wide = edge_band(truth, dist)  # EDGE_BAND_PX, as evaluate uses
+    assert e["mae_planes"] == pytest.approx(e["mae_edge_planes"] * wide[np.isfinite(truth)].mean(), rel=1e-3)
 
 
 @pytest.fixture(scope="module")

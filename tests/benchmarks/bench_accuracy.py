@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from modar.bench import BenchCase, format_tables, run, simulated_cases, stack_case, summarise
+from modar.bench import EDGE_BAND_PX, BenchCase, format_tables, run, simulated_cases, stack_case, summarise
 from modar.methods import METHODS, accumulator, refine
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,14 +58,17 @@ def section_accuracy(args: argparse.Namespace, lines: list[str]) -> dict:
     tex = [r for r in rows if r["group"] == "textured" and r["method"] in ("thesis", "default")]
     if tex:
         lines += ["### textured surfaces by renderer, sweep and noise (MAE in plane spacings)", "",
-                  "| renderer | sweep | noise | thesis (sparse) | default (sparse) | default (dense) | dense fill |", "|---|---|---|---|---|---|---|"]
+                  "`dense, surface` leaves out the edge band (pixels within "
+                  f"{EDGE_BAND_PX} px of a depth step of the ground truth: the `steps` scene's three steps).", "",
+                  "| renderer | sweep | noise | thesis (sparse) | default (sparse) | default (dense) | dense, surface | dense fill |",
+                  "|---|---|---|---|---|---|---|---|"]
         keys = sorted({(r["renderer"], r["sweep"], r["noise"]) for r in tex},
                       key=lambda k: (k[0], k[1], ["low", "nominal", "high", "none"].index(k[2])))
         for k in keys:
-            sel = lambda m, o: [r["mae_planes"] for r in tex if (r["renderer"], r["sweep"], r["noise"]) == k and r["method"] == m and r["output"] == o]  # noqa: E731
+            sel = lambda m, o, key="mae_planes": [r[key] for r in tex if (r["renderer"], r["sweep"], r["noise"]) == k and r["method"] == m and r["output"] == o]  # noqa: E731
             fill = [r["fill"] for r in tex if (r["renderer"], r["sweep"], r["noise"]) == k and r["method"] == "default" and r["output"] == "dense"]
             lines.append(f"| {k[0]} | {k[1]} | {k[2]} | {np.mean(sel('thesis', 'sparse')):.3f} | {np.mean(sel('default', 'sparse')):.3f} | "
-                         f"{np.mean(sel('default', 'dense')):.3f} | {np.mean(fill):.3f} |")
+                         f"{np.mean(sel('default', 'dense')):.3f} | {np.mean(sel('default', 'dense', 'mae_surface_planes')):.3f} | {np.mean(fill):.3f} |")
         lines.append("")
     return {"rows": rows, "summary": summary}
 
