@@ -70,6 +70,11 @@ class FocusState:
     #: ``fine_sigma``): the winning plane of the fine response, on its (half-size) grid — which
     #: frame renders each place itself sharp, where the main window straddles a depth step.
     fine_index: np.ndarray | None = None
+    #: With ``fine_index``: the fine response of the winning plane, and those of the planes
+    #: index−1 and index+1 (0 where there is no such plane), for the fine 3-point peak fit.
+    fine_best: np.ndarray | None = None
+    fine_prev: np.ndarray | None = None
+    fine_next: np.ndarray | None = None
     #: The accumulator's options and the measure's parameters (JSON-friendly).
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -163,7 +168,8 @@ class FocusAccumulator:
     fine : bool
         Also keep the winning plane of the measure's fine response (``measure.last_fine`` after
         each call, or the ``fine`` argument of :meth:`add_response`) in
-        :attr:`FocusState.fine_index` (~0.1 ms per 728×544 frame on the half-size grid). When
+        :attr:`FocusState.fine_index`, with its neighbours ``fine_prev`` / ``fine_next``
+        (~0.2 ms per 728×544 frame on the half-size grid). When
         the first frame brings none, there is no fine index (``None``); a frame without one
         after frames with one is an error.
 
@@ -370,13 +376,21 @@ class FocusAccumulator:
             self._findex = np.zeros(fine.shape, np.uint16)
             self._fconst = np.empty(fine.shape, np.uint16)
             self._fmask = np.empty(fine.shape, np.uint8)
+            self._fprev, self._fnext, self._flast, self._fzeros = (np.zeros(fine.shape, fine.dtype) for _ in range(4))
         elif fine.shape != self._fbest.shape or fine.dtype != self._fbest.dtype:
             raise ValueError(f"frame {n}: fine response {fine.dtype}{fine.shape}, expected {self._fbest.dtype}{self._fbest.shape}")
+        if n > 0:
+            # This frame is the "next" neighbour of the places the previous frame won.
+            cv2.compare(self._findex, n - 1, cv2.CMP_EQ, dst=self._fmask)
+            cv2.copyTo(fine, self._fmask, self._fnext)
         far_to_near = n >= 1 and distance_mm < self.distances_mm[0]
         cv2.compare(fine, self._fbest, cv2.CMP_GE if far_to_near else cv2.CMP_GT, dst=self._fmask)
         cv2.max(fine, self._fbest, dst=self._fbest)
         self._fconst.fill(n)
         cv2.copyTo(self._fconst, self._fmask, self._findex)
+        cv2.copyTo(self._flast, self._fmask, self._fprev)
+        cv2.copyTo(self._fzeros, self._fmask, self._fnext)
+        np.copyto(self._flast, fine)
 
     def _fold_stats(self, response: np.ndarray, n: int) -> None:
         """Running sum and second peak (after the index update: new winners have index n)."""
@@ -439,11 +453,15 @@ class FocusAccumulator:
         more_prev = [b.copy() for b in self._more_prev]
         more_next = [b.copy() for b in self._more_next]
         fine_index = None if self._fbest is None else self._findex.copy()
+        fine_best = None if self._fbest is None else self._fbest.copy()
+        fine_prev = None if self._fbest is None else self._fprev.copy()
+        fine_next = None if self._fbest is None else self._fnext.copy()
         distances = list(self.distances_mm)
         if distances[-1] < distances[0]:
             index = (len(distances) - 1 - index.astype(np.int32)).astype(index.dtype)
             if fine_index is not None:
                 fine_index = (len(distances) - 1 - fine_index.astype(np.int32)).astype(np.uint16)
+                fine_prev, fine_next = fine_next, fine_prev
             prev, nxt = nxt, prev
             more_prev, more_next = more_next, more_prev
             distances = distances[::-1]
@@ -465,6 +483,9 @@ class FocusAccumulator:
             more_prev=more_prev,
             more_next=more_next,
             fine_index=fine_index,
+            fine_best=fine_best,
+            fine_prev=fine_prev,
+            fine_next=fine_next,
         )
 
     def _meta(self) -> dict[str, Any]:

@@ -111,6 +111,9 @@ class DepthMethod:
         two planes — reject pixels whose depth is more than this many planes from the fine
         winner's: the window borrowed the other side's sharpness (it "bleeds" a few pixels
         across every step). The fill then takes them from the side the fine winner agrees with.
+        Near larger steps (more than :data:`FINE_STEP_PLANES` within one window) the fine
+        window's own 3-point peak also replaces the window's: a window straddling a step mixes
+        two focus peaks and its fit is pulled towards the other side.
     """
 
     name: str = "custom"
@@ -227,6 +230,11 @@ class RefinedDepth(DepthResult):
 
 #: Sigma of the fine window on the measure's half-size grid (1.0 ≈ 2 px of the frame).
 FINE_SIGMA_HALF_PX = 1.0
+#: Depth step (plane spacings between the extremes of one window's depths, after a 5×5
+#: median) beyond which the fine window's peak replaces the window's (``DepthMethod.fine_planes``).
+#: Measured on the benchmark's textured and edge scenes: 3 and 4 planes do alike; 2 puts zones
+#: on steep, noisy relief, where the fine fit is the noisier one.
+FINE_STEP_PLANES = 4.0
 
 
 #: Named methods. ``thesis`` is Algorithm 1 as the thesis ran it (per-pixel LoG, winning
@@ -324,6 +332,60 @@ def _plane_coordinate(dpt: np.ndarray, planes_dpt: np.ndarray) -> np.ndarray:
     return np.interp(dpt, planes_dpt[::-1], k[::-1]).astype(np.float32)
 
 
+def _fine_plane_coordinate(state: FocusState) -> np.ndarray:
+    """The fine response's peak as a plane coordinate on its grid: a 3-point Gaussian (parabola
+    through the logs) around the fine winner, in plane-index units; the winner itself at the
+    first and last planes and where the top is not concave."""
+    assert state.fine_index is not None and state.fine_best is not None
+    assert state.fine_prev is not None and state.fine_next is not None
+    n = state.n_frames
+    fi = state.fine_index.astype(np.float32)
+    floor = np.maximum(state.fine_best.astype(np.float32), np.float32(1.0)) * np.float32(1e-3)
+    y0, ym, yp = (np.log(np.maximum(a.astype(np.float32), floor)) for a in (state.fine_best, state.fine_prev, state.fine_next))
+    den = ym - y0 - y0 + yp
+    ok = (den < 0) & (state.fine_index > 0) & (state.fine_index < n - 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(ok, np.float32(0.5) * (ym - yp) / np.where(ok, den, np.float32(-1.0)), np.float32(0.0))
+    return fi + np.clip(off, np.float32(-0.5), np.float32(0.5))
+
+
+def _fine_at_steps(fit: PeakFit, state: FocusState, planes_dpt: np.ndarray, window_px: int,
+                   trusted: np.ndarray | None) -> PeakFit:
+    """``fit`` with the fine window's peak where one window spans a depth step of more than
+    :data:`FINE_STEP_PLANES` (see ``DepthMethod.fine_planes``).
+
+    The window's depths are median-filtered (5×5: isolated outliers make no step) and the
+    extremes of the ``trusted`` ones (reliable; None = all) within one window found on the
+    fine grid (half size; the window there is half as wide) — untextured places, whose depths
+    are noise, make no step. The fine peak is brought back to full size bilinearly.
+    """
+    h, w = fit.dpt.shape
+    fh, fw = state.fine_index.shape  # type: ignore[union-attr]
+    pc = np.nan_to_num(_plane_coordinate(fit.dpt, planes_dpt), nan=0.0)
+    med = cv2.medianBlur(pc, 5) if min(h, w) >= 5 else pc
+    small = (lambda a, how: cv2.resize(a, (fw, fh), interpolation=how)) if (fw, fh) != (w, h) else (lambda a, how: a)
+    med = small(med, cv2.INTER_NEAREST)
+    big = np.float32(1e6)
+    hi_src, lo_src = med, med
+    if trusted is not None:
+        t = small(trusted.view(np.uint8), cv2.INTER_NEAREST).view(bool)
+        hi_src, lo_src = np.where(t, med, -big), np.where(t, med, big)
+    r = max(1, int(round(window_px * fw / w))) | 1
+    k = np.ones((r, r), np.uint8)
+    zone = (cv2.dilate(hi_src, k) - cv2.erode(lo_src, k)) > np.float32(FINE_STEP_PLANES)
+    if not zone.any():
+        return fit
+    fpc = _fine_plane_coordinate(state)
+    if (fw, fh) != (w, h):
+        zone = cv2.resize(zone.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
+        fpc = cv2.resize(fpc, (w, h), interpolation=cv2.INTER_LINEAR)
+    fine_dpt = np.interp(fpc, np.arange(planes_dpt.size, dtype=np.float64), planes_dpt).astype(np.float32)
+    dpt = np.where(zone, fine_dpt, fit.dpt).astype(np.float32)
+    with np.errstate(divide="ignore"):
+        depth = np.where(zone, np.float32(1000.0) / fine_dpt, fit.depth_mm).astype(np.float32)
+    return dataclasses.replace(fit, dpt=dpt, depth_mm=depth, interpolated=fit.interpolated | zone)
+
+
 def _bleeding(pc: np.ndarray, fine_index: np.ndarray, keep: np.ndarray | None, window_px: int,
               max_planes: float) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
     """Pixels where the window bled across a depth step (see ``DepthMethod.fine_planes``).
@@ -395,14 +457,26 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             cache[key] = make()
         return cache[key]
 
+    planes_dpt = plane_diopters(state.distances_mm)
+    # The fit, with the fine window's peak at large depth steps when the state has it; ``ikey``
+    # names that choice in every cache entry derived from the fit.
+    steps = (m.fine_planes > 0 and m.window != "none" and m.interpolation != "none"
+             and state.fine_index is not None and state.fine_best is not None)
+    ikey: Any = (m.interpolation, "fine-steps", m.window_px, m.reliability, float(m.min_reliability_db)) if steps else m.interpolation
     fit = cached(("fit", m.interpolation), lambda: fit_peak(state, interpolation=m.interpolation))
     rel = cached(("rel", m.reliability), lambda: reliability_db(state, kind=m.reliability))
+    if steps:
+        def fine_steps() -> PeakFit:
+            trusted = None if m.reliability == "none" else (rel >= np.float32(m.min_reliability_db)) & np.isfinite(fit.dpt)
+            return _fine_at_steps(fit, state, planes_dpt, m.window_px, trusted)
+
+        fit = cached(("fit", ikey), fine_steps)
 
     def finite_mask() -> np.ndarray | None:
         ok = np.isfinite(fit.dpt) & np.isfinite(fit.depth_mm)
         return None if ok.all() else ok
 
-    finite = cached(("finite", m.interpolation), finite_mask)
+    finite = cached(("finite", ikey), finite_mask)
 
     def reliable() -> np.ndarray | None:
         if m.reliability == "none":
@@ -410,13 +484,12 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         above = rel >= np.float32(m.min_reliability_db)
         return above if finite is None else above & finite
 
-    okey = ("rel_ok", m.interpolation, m.reliability, float(m.min_reliability_db))
+    okey = ("rel_ok", ikey, m.reliability, float(m.min_reliability_db))
     rel_ok = cached(okey, reliable)
     t2 = time.perf_counter()
-    planes_dpt = plane_diopters(state.distances_mm)
 
     def plane_coordinate() -> np.ndarray:
-        return cached(("pc", m.interpolation), lambda: _plane_coordinate(fit.dpt, planes_dpt))
+        return cached(("pc", ikey), lambda: _plane_coordinate(fit.dpt, planes_dpt))
 
     # Outliers are judged among the reliable pixels, before the response floor (the thesis'
     # threshold, the viewer's slider): moving the floor then costs one mask, not the filters.
@@ -444,7 +517,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         sparse = np.where(valid, lut[state.index], np.float32(np.nan))
     else:
         sparse = np.where(valid, fit.depth_mm, np.float32(np.nan))
-    unc = cached(("unc", m.interpolation, m.reliability == "floor"),
+    unc = cached(("unc", ikey, m.reliability == "floor"),
                  lambda: uncertainty_mm(fit, rel if m.reliability == "floor" else None))
     unc = np.where(valid, unc, np.float32(np.nan))
     dense = None
@@ -469,7 +542,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         else:
             conf = valid.astype(np.float32)
         # fit.dpt is finite where conf > 0 (valid excludes the rest); elsewhere it is zeroed once.
-        dpt = fit.dpt if finite is None else cache.setdefault(("dpt0", m.interpolation), np.where(finite, fit.dpt, np.float32(0.0)))
+        dpt = fit.dpt if finite is None else cache.setdefault(("dpt0", ikey), np.where(finite, fit.dpt, np.float32(0.0)))
         params = dict(m.fill_params)
         depth_edges = None
         if float(params.get("sigma_depth", 0.0)) > 0 and m.densify == "fgs":

@@ -219,6 +219,31 @@ def test_fine_index_finds_the_sharp_frame_pixel_by_pixel_in_either_sweep_directi
         assert (st.fine_index[:, 18] == 3).mean() > 0.9
 
 
+def test_fine_neighbours_match_the_full_stack_in_either_sweep_direction(rng):
+    from modar.measures import Tenengrad
+
+    base = (rng.random((24, 36)) * 255).astype(np.uint8)
+    frames = [cv2.GaussianBlur(base, (0, 0), s) for s in (2.0, 1.4, 0.9, 0.4, 0.7, 1.5, 2.2)]
+    m = Tenengrad(window="gauss", window_px=15, fine_sigma=1.0)
+    full = []
+    for f in frames:
+        m(f)
+        full.append(m.last_fine.copy())
+    full = np.stack(full)
+    n = len(frames)
+    for order in (1, -1):
+        acc = FocusAccumulator(Tenengrad(window="gauss", window_px=15, fine_sigma=1.0), fine=True)
+        for i in list(range(n))[::order]:
+            acc.add(frames[i], 100.0 + 10 * i)
+        st = acc.state()
+        fi = st.fine_index.astype(int)
+        assert np.array_equal(np.take_along_axis(full, fi[None], 0)[0], full.max(0))
+        for sign, got in ((-1, st.fine_prev), (1, st.fine_next)):
+            k = fi + sign
+            exp = np.where((k >= 0) & (k < n), np.take_along_axis(full, np.clip(k, 0, n - 1)[None], 0)[0], 0)
+            assert np.array_equal(got, exp), (order, sign)
+
+
 def test_fine_without_fine_responses_has_no_fine_index_and_a_gap_is_an_error(rng):
     from modar.measures import Tenengrad
 

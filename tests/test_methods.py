@@ -109,13 +109,15 @@ def test_cli_depth_method_options_and_sparse_output(slanted, tmp_path, capsys):
     assert "does not densify" in capsys.readouterr().err
 
 
-def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng):
+def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng, monkeypatch):
     """A strongly textured near half beside a weakly textured far half, 5 planes apart: the
-    15 px window lends the near depth to ~6 px of the far half; with ``fine_planes`` the
+    15 px window lends the near depth to ~6 px of the far half. With ``fine_planes`` the
     pixels the fine (~2 px) window sees sharp on the far plane are rejected as measured and
-    filled from their own side (the 2–3 px the fine window bleeds itself stay)."""
+    filled from their own side (the 2–3 px the fine window bleeds itself stay); at a step this
+    large (> FINE_STEP_PLANES) the fine window's own peak also replaces the window's."""
     import cv2
 
+    import modar.methods as methods
     from modar.methods import estimate
 
     h, w, n = 40, 96, 10
@@ -132,15 +134,20 @@ def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng):
     distances = [300.0 + 20.0 * i for i in range(n)]
     truth = np.where(np.arange(w) < 48, distances[near], distances[far])[None, :].repeat(h, 0)
     band = np.s_[:, 48:56]
-    refine_err = {}
-    for planes in (0.0, 1.5):
-        m = METHODS["default"].replace(fine_planes=planes)
-        r = estimate(frames, distances, m)
-        refine_err[planes] = float(np.abs(r.depth("dense") - truth)[band].mean())
-        if planes:  # rejected as measured where the fine window sees the far half sharp
+    err = {}
+    for name, planes, steps in (("off", 0.0, methods.FINE_STEP_PLANES), ("reject", 1.5, np.inf),
+                                ("default", 1.5, methods.FINE_STEP_PLANES)):
+        monkeypatch.setattr(methods, "FINE_STEP_PLANES", steps)
+        r = estimate(frames, distances, METHODS["default"].replace(fine_planes=planes))
+        err[name] = float(np.abs(r.depth("dense") - truth)[band].mean())
+        err[name + " sparse"] = float(np.nanmean(np.abs(r.depth("sparse") - truth)[:, 48:52]))
+        if name == "reject":  # rejected as measured where the fine window sees the far half sharp
             assert r.valid[:, 52:55].mean() < 0.25 and r.valid[:, 58:].all()
-    assert refine_err[1.5] < 0.7 * refine_err[0.0]
-    assert refine_err[0.0] > 20.0  # the window bled a plane spacing or more on average
+    assert err["off"] > 20.0  # the window bled a plane spacing or more on average
+    assert err["reject"] < 0.7 * err["off"]
+    # The fine peak moves the measured depths next to the step towards the far side.
+    assert err["default sparse"] < 0.9 * err["reject sparse"]
+    assert err["default"] < 0.9 * err["reject"]
 
 
 def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
