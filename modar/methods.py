@@ -43,7 +43,8 @@ from .depth import DepthResult, FocusAccumulator, FocusState, finalize
 from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers
 from .focus import WINDOWS, FocusMeasure, check_window
 from .measures import MEASURES, make_measure
-from .refine import INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, plane_diopters, reliability_db, uncertainty_mm
+from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, plane_diopters, reliability_db, shoulder,
+                     shoulder_reference, uncertainty_mm)
 
 __all__ = ["DepthMethod", "RefinedDepth", "METHODS", "DEFAULT_METHOD", "get_method", "accumulator", "refine", "estimate",
            "estimate_stack", "add_method_arguments", "method_from_args", "resolve_neighbours", "dof_half_width_dpt_of",
@@ -85,6 +86,12 @@ class DepthMethod:
         Peakedness measure in dB (:func:`modar.refine.reliability_db`).
     min_reliability_db : float
         Pixels below are unreliable (not measured; filled by densification).
+    min_shoulder : float
+        With a reliability that keeps the running statistics: pixels whose
+        :func:`~modar.refine.shoulder` (the winner's neighbours above the curve's floor, as a
+        fraction of the peak above it) is below this fraction of the sweep's typical one
+        (:func:`~modar.refine.shoulder_reference`) are unreliable too — a noise spike on a flat
+        curve, where the texture is too faint to measure (0 = off).
     min_response, min_fraction : float
         The thesis' response floor (gray levels) and relative floor (see :func:`modar.depth.finalize`).
     despeckle_px : int
@@ -128,6 +135,7 @@ class DepthMethod:
     interpolation: str = "hybrid"
     reliability: str = "floor"
     min_reliability_db: float = 1.5
+    min_shoulder: float = 0.75
     min_response: float = 0.0
     min_fraction: float = 0.0
     despeckle_px: int = 0
@@ -153,7 +161,7 @@ class DepthMethod:
         if self.densify not in FILLS:
             raise ValueError(f"densify must be one of {', '.join(FILLS)}, got {self.densify!r}")
         for name in ("min_reliability_db", "min_response", "min_fraction", "despeckle_planes", "median_planes", "blend_power",
-                     "confidence_db", "fine_planes"):
+                     "confidence_db", "fine_planes", "min_shoulder"):
             v = getattr(self, name)
             if not np.isfinite(v) or (name != "min_reliability_db" and v < 0):
                 raise ValueError(f"{name} must be a finite number" + ("" if name == "min_reliability_db" else " ≥ 0") + f", got {v!r}")
@@ -363,12 +371,16 @@ def _fine_at_steps(fit: PeakFit, state: FocusState, planes_dpt: np.ndarray, wind
     fh, fw = state.fine_index.shape  # type: ignore[union-attr]
     pc = np.nan_to_num(_plane_coordinate(fit.dpt, planes_dpt), nan=0.0)
     med = cv2.medianBlur(pc, 5) if min(h, w) >= 5 else pc
-    small = (lambda a, how: cv2.resize(a, (fw, fh), interpolation=how)) if (fw, fh) != (w, h) else (lambda a, how: a)
-    med = small(med, cv2.INTER_NEAREST)
+    half = (fw, fh) != (w, h)
+
+    def to_fine_grid(a: np.ndarray) -> np.ndarray:
+        return cv2.resize(a, (fw, fh), interpolation=cv2.INTER_NEAREST) if half else a
+
+    med = to_fine_grid(med)
     big = np.float32(1e6)
     hi_src, lo_src = med, med
     if trusted is not None:
-        t = small(trusted.view(np.uint8), cv2.INTER_NEAREST).view(bool)
+        t = to_fine_grid(trusted.view(np.uint8)).view(bool)
         hi_src, lo_src = np.where(t, med, -big), np.where(t, med, big)
     r = max(1, int(round(window_px * fw / w))) | 1
     k = np.ones((r, r), np.uint8)
@@ -376,7 +388,7 @@ def _fine_at_steps(fit: PeakFit, state: FocusState, planes_dpt: np.ndarray, wind
     if not zone.any():
         return fit
     fpc = _fine_plane_coordinate(state)
-    if (fw, fh) != (w, h):
+    if half:
         zone = cv2.resize(zone.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
         fpc = cv2.resize(fpc, (w, h), interpolation=cv2.INTER_LINEAR)
     fine_dpt = np.interp(fpc, np.arange(planes_dpt.size, dtype=np.float64), planes_dpt).astype(np.float32)
@@ -482,9 +494,14 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         if m.reliability == "none":
             return finite
         above = rel >= np.float32(m.min_reliability_db)
+        if m.min_shoulder > 0 and state.sum is not None:
+            sh = cached(("shoulder",), lambda: shoulder(state))
+            ref = cached(("shoulder-ref", m.reliability), lambda: shoulder_reference(sh, rel))
+            if np.isfinite(ref) and ref > 0:
+                above &= sh >= np.float32(m.min_shoulder * ref)
         return above if finite is None else above & finite
 
-    okey = ("rel_ok", ikey, m.reliability, float(m.min_reliability_db))
+    okey = ("rel_ok", ikey, m.reliability, float(m.min_reliability_db), float(m.min_shoulder))
     rel_ok = cached(okey, reliable)
     t2 = time.perf_counter()
 

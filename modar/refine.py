@@ -59,6 +59,8 @@ __all__ = [
     "plane_diopters",
     "fit_peak",
     "reliability_db",
+    "shoulder",
+    "shoulder_reference",
     "uncertainty_mm",
 ]
 
@@ -498,6 +500,40 @@ def _floor(state: FocusState) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         mean = np.where(count > 0, np.maximum(rest, 0.0) / np.maximum(count, 1.0), 0.0)
     return mean.astype(np.float32)
+
+
+def shoulder(state: FocusState) -> np.ndarray:
+    """How high the winner's neighbours stand on its peak: ``(n̄ − m) / (f0 − m)`` with ``f0``
+    the winning response, ``n̄`` the mean of its two neighbours (the one there is at the first
+    and last planes) and ``m`` the curve's mean away from the peak (as the "floor" reliability).
+
+    Defocus changes the image smoothly, so a focus peak is smooth: on the benchmark's sweeps the
+    winners' neighbours stand at 0.6–1 of the peak above the floor. Where the texture is too
+    faint for the measure, every frame looks alike but for sensor noise, the winner is a noise
+    spike and its neighbours are at the floor (around 0, often below). The "floor" reliability
+    cannot tell the two apart when the curves are broad (a faint, noisy curve and a broad real
+    one have the same peak-to-mean ratio); this can. Needs ``FocusAccumulator(stats=True)``.
+    """
+    n = state.n_frames
+    idx = state.index
+    f0 = state.best.astype(np.float32)
+    fm, fp = state.prev.astype(np.float32), state.next.astype(np.float32)
+    nb = np.where(idx == 0, fp, np.where(idx == n - 1, fm, np.float32(0.5) * (fm + fp)))
+    m = _floor(state)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return ((nb - m) / np.maximum(f0 - m, _TINY)).astype(np.float32)
+
+
+def shoulder_reference(sh: np.ndarray, rel_db: np.ndarray) -> float:
+    """The sweep's typical :func:`shoulder`: its median over the most reliable tenth of the
+    pixels (how broad the focus curves are depends on the plane spacing, the optics and the
+    texture, so a threshold on it is set relative to this). NaN when nothing is finite."""
+    fin = np.isfinite(rel_db) & np.isfinite(sh)
+    if not fin.any():
+        return float("nan")
+    r = rel_db[fin]
+    top = r >= np.percentile(r, 90)
+    return float(np.median(sh[fin][top]))
 
 
 def reliability_db(state: FocusState, *, kind: str = "floor") -> np.ndarray:

@@ -5,6 +5,7 @@ import argparse
 import numpy as np
 import pytest
 
+from modar.bench import plane_errors
 from modar.depth import finalize
 from modar.methods import (METHODS, DepthMethod, RefinedDepth, accumulator, estimate_stack, method_from_args, refine,
                            resolve_neighbours)
@@ -138,7 +139,8 @@ def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng, mon
     for name, planes, steps in (("off", 0.0, methods.FINE_STEP_PLANES), ("reject", 1.5, np.inf),
                                 ("default", 1.5, methods.FINE_STEP_PLANES)):
         monkeypatch.setattr(methods, "FINE_STEP_PLANES", steps)
-        r = estimate(frames, distances, METHODS["default"].replace(fine_planes=planes))
+        # (min_shoulder off: it also rejects some of the mixed curves at the step)
+        r = estimate(frames, distances, METHODS["default"].replace(fine_planes=planes, min_shoulder=0.0))
         err[name] = float(np.abs(r.depth("dense") - truth)[band].mean())
         err[name + " sparse"] = float(np.nanmean(np.abs(r.depth("sparse") - truth)[:, 48:52]))
         if name == "reject":  # rejected as measured where the fine window sees the far half sharp
@@ -148,6 +150,25 @@ def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng, mon
     # The fine peak moves the measured depths next to the step towards the far side.
     assert err["default sparse"] < 0.9 * err["reject sparse"]
     assert err["default"] < 0.9 * err["reject"]
+
+
+def test_the_shoulder_test_rejects_noise_spikes_where_the_texture_fades():
+    """A slanted plane whose texture fades to nothing on the right, with sensor noise: there
+    the winner is a noise spike that can pass the peak-to-floor threshold (the real curves are
+    broad, their peak-to-floor ratio small too); its neighbours sit at the floor, and the
+    shoulder test rejects it, so the fill extends the measured plane instead."""
+    stack = simulate_stack(render_scene("low-texture", width=160, height=120, seed=3), n_planes=16, seed=3)
+    truth = stack.ground_truth()
+    dist = list(stack.distances_mm)
+    on = estimate_stack(stack, "default")
+    off = estimate_stack(stack, METHODS["default"].replace(min_shoulder=0.0))
+    right = np.s_[:, 130:]  # contrast below ~4 %
+    err = lambda r, out: np.nanmean(np.abs(plane_errors(r.depth(out), truth, dist))[right])  # noqa: E731
+    assert on.valid[right].mean() < off.valid[right].mean()
+    assert err(on, "sparse") < 0.7 * err(off, "sparse")
+    assert err(on, "dense") < 0.7 * err(off, "dense")
+    left = np.s_[:, :60]  # full texture: nothing lost
+    assert on.valid[left].mean() > 0.97 * off.valid[left].mean()
 
 
 def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
