@@ -699,6 +699,9 @@ def add_method_arguments(parser: Any) -> None:
     g.add_argument("--interpolation", choices=list(INTERPOLATIONS), help="sub-plane peak fit")
     g.add_argument("--reliability", choices=list(RELIABILITIES), help="reliability measure")
     g.add_argument("--min-reliability", type=float, help="reliability threshold, dB")
+    g.add_argument("--min-shoulder", type=float,
+                   help="reject noise spikes: the winner's neighbours must stand this fraction of the sweep's typical "
+                        "height on the peak (0 = off)")
     g.add_argument("--densify", choices=list(FILLS), help="filling of unreliable pixels")
     g.add_argument("--register", dest="registration", choices=list(REGISTRATIONS), help="frame registration")
     g.add_argument("--blend-power", type=float, help="composite blending power (0 = the winners' pixels)")
@@ -715,7 +718,7 @@ def method_from_args(args: Any) -> DepthMethod:
     changes: dict[str, Any] = {}
     for arg, fld in (("measure", "measure"), ("window", "window"), ("window_px", "window_px"), ("neighbours", "neighbours"),
                      ("interpolation", "interpolation"), ("reliability", "reliability"), ("min_reliability", "min_reliability_db"),
-                     ("densify", "densify"), ("registration", "registration"), ("blend_power", "blend_power"),
+                     ("min_shoulder", "min_shoulder"), ("densify", "densify"), ("registration", "registration"), ("blend_power", "blend_power"),
                      ("sigma", "sigma"), ("min_response", "min_response"), ("min_fraction", "min_fraction")):
         v = getattr(args, arg, None)
         if v is not None:

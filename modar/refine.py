@@ -29,7 +29,10 @@ Reliability
     but it depends on the plane spacing). ``floor``, ``contrast`` and ``second`` need
     ``FocusAccumulator(stats=True)`` (running sum, minimum and second peak: O(H·W)). Ranking
     pixels by each against their true error on the benchmark scenes, ``floor`` sorts them best
-    (``contrast`` close behind); ``second`` and ``neighbour`` are weak.
+    (``contrast`` close behind); ``second`` and ``neighbour`` are weak. Broad focus curves (planes
+    much denser than the depth of field) have a small peak-to-floor ratio however good they
+    are, and so does a noise spike on the flat curve of a too-faint texture; :func:`shoulder`
+    (how high the winner's neighbours stand on its peak) tells those two apart.
 
 Uncertainty
     One standard deviation of the peak position, propagated from the fit: with ``y = ln f``, a

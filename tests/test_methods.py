@@ -74,17 +74,18 @@ def test_method_validation_and_neighbours():
     assert resolve_neighbours(wide, dist, dof_half_dpt=0.139) == 6
     assert resolve_neighbours(wide.replace(neighbours=2), dist, dof_half_dpt=0.139) == 2
     assert resolve_neighbours(DepthMethod(interpolation="gauss"), dist, dof_half_dpt=0.139) == 1
-    assert DepthMethod().to_json()["measure"] == "sml" or True
+    assert DepthMethod().to_json()["measure"] == "tenengrad" and DepthMethod().to_json() == METHODS["default"].replace(name="custom").to_json()
 
 
 def test_method_from_cli_arguments():
     ns = argparse.Namespace(method="default", measure="glv", window=None, window_px=None, neighbours=None,
-                            interpolation="parabola", reliability=None, min_reliability=5.0, densify="none",
+                            interpolation="parabola", reliability=None, min_reliability=5.0, min_shoulder=0.0, densify="none",
                             registration=None, blend_power=None, sigma=None, min_response=None, min_fraction=None)
     m = method_from_args(ns)
     assert m.measure == "glv" and m.sigma is None and m.interpolation == "parabola" and m.min_reliability_db == 5.0
+    assert m.min_shoulder == 0.0 and METHODS["default"].min_shoulder > 0
     assert m.densify == "none" and m.name == "default*"
-    ns.method, ns.measure, ns.interpolation, ns.min_reliability, ns.densify = "thesis", None, None, None, None
+    ns.method, ns.measure, ns.interpolation, ns.min_reliability, ns.min_shoulder, ns.densify = "thesis", None, None, None, None, None
     assert method_from_args(ns) == METHODS["thesis"]
 
 
