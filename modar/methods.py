@@ -362,39 +362,38 @@ def _fine_at_steps(fit: PeakFit, state: FocusState, planes_dpt: np.ndarray, wind
     """``fit`` with the fine window's peak where one window spans a depth step of more than
     :data:`FINE_STEP_PLANES` (see ``DepthMethod.fine_planes``).
 
-    The window's depths are median-filtered (5×5: isolated outliers make no step) and the
-    extremes of the ``trusted`` ones (reliable; None = all) within one window found on the
-    fine grid (half size; the window there is half as wide) — untextured places, whose depths
-    are noise, make no step. The fine peak is brought back to full size bilinearly.
+    Worked out on the fine grid (half size; the window there is half as wide): the window's
+    depths are median-filtered (3×3 there, ~6 px: isolated outliers make no step) and the
+    extremes of the ``trusted`` ones (reliable; None = all) within one window found —
+    untextured places, whose depths are noise, make no step. The fine peak is brought back to
+    full size bilinearly (in diopters).
     """
     h, w = fit.dpt.shape
     fh, fw = state.fine_index.shape  # type: ignore[union-attr]
-    pc = np.nan_to_num(_plane_coordinate(fit.dpt, planes_dpt), nan=0.0)
-    med = cv2.medianBlur(pc, 5) if min(h, w) >= 5 else pc
+    # Everything on the fine grid (every second pixel: its cells are 2×2 blocks of the frame).
     half = (fw, fh) != (w, h)
-
-    def to_fine_grid(a: np.ndarray) -> np.ndarray:
-        return cv2.resize(a, (fw, fh), interpolation=cv2.INTER_NEAREST) if half else a
-
-    med = to_fine_grid(med)
+    step = 2 if half else 1
+    if half and fit.dpt[::step, ::step].shape != (fh, fw):
+        raise ValueError(f"fine grid {fh}×{fw} is not the half-size grid of {h}×{w}")
+    pc = np.nan_to_num(_plane_coordinate(fit.dpt[::step, ::step], planes_dpt), nan=0.0)
+    med = cv2.medianBlur(pc, 3 if half else 5) if min(fh, fw) >= 5 else pc
     big = np.float32(1e6)
     hi_src, lo_src = med, med
     if trusted is not None:
-        t = to_fine_grid(trusted.view(np.uint8)).view(bool)
+        t = trusted[::step, ::step]
         hi_src, lo_src = np.where(t, med, -big), np.where(t, med, big)
     r = max(1, int(round(window_px * fw / w))) | 1
     k = np.ones((r, r), np.uint8)
     zone = (cv2.dilate(hi_src, k) - cv2.erode(lo_src, k)) > np.float32(FINE_STEP_PLANES)
     if not zone.any():
         return fit
-    fpc = _fine_plane_coordinate(state)
+    fine_dpt = np.interp(_fine_plane_coordinate(state), np.arange(planes_dpt.size, dtype=np.float64), planes_dpt).astype(np.float32)
     if half:
         zone = cv2.resize(zone.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
-        fpc = cv2.resize(fpc, (w, h), interpolation=cv2.INTER_LINEAR)
-    fine_dpt = np.interp(fpc, np.arange(planes_dpt.size, dtype=np.float64), planes_dpt).astype(np.float32)
-    dpt = np.where(zone, fine_dpt, fit.dpt).astype(np.float32)
+        fine_dpt = cv2.resize(fine_dpt, (w, h), interpolation=cv2.INTER_LINEAR)
+    dpt = np.where(zone, fine_dpt, fit.dpt)
     with np.errstate(divide="ignore"):
-        depth = np.where(zone, np.float32(1000.0) / fine_dpt, fit.depth_mm).astype(np.float32)
+        depth = np.where(zone, np.float32(1000.0) / fine_dpt, fit.depth_mm)
     return dataclasses.replace(fit, dpt=dpt, depth_mm=depth, interpolated=fit.interpolated | zone)
 
 

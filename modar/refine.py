@@ -521,16 +521,26 @@ def shoulder(state: FocusState) -> np.ndarray:
     idx = state.index
     f0 = state.best.astype(np.float32)
     fm, fp = state.prev.astype(np.float32), state.next.astype(np.float32)
-    nb = np.where(idx == 0, fp, np.where(idx == n - 1, fm, np.float32(0.5) * (fm + fp)))
+    nb = fm + fp
+    nb *= np.float32(0.5)
+    first, last = idx == 0, idx == n - 1  # one neighbour only
+    nb[first] = fp[first]
+    nb[last] = fm[last]
     m = _floor(state)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return ((nb - m) / np.maximum(f0 - m, _TINY)).astype(np.float32)
+    nb -= m
+    f0 -= m
+    np.maximum(f0, _TINY, out=f0)
+    nb /= f0
+    return nb
 
 
 def shoulder_reference(sh: np.ndarray, rel_db: np.ndarray) -> float:
     """The sweep's typical :func:`shoulder`: its median over the most reliable tenth of the
     pixels (how broad the focus curves are depends on the plane spacing, the optics and the
     texture, so a threshold on it is set relative to this). NaN when nothing is finite."""
+    # On a regular subsample of ~64k pixels: a robust statistic does not need them all.
+    k = max(1, int(math.sqrt(sh.size / 65536.0)))
+    sh, rel_db = sh[::k, ::k], rel_db[::k, ::k]
     fin = np.isfinite(rel_db) & np.isfinite(sh)
     if not fin.any():
         return float("nan")
