@@ -372,15 +372,20 @@ def _fine_at_steps(fit: PeakFit, state: FocusState, planes_dpt: np.ndarray, wind
     fh, fw = state.fine_index.shape  # type: ignore[union-attr]
     # Everything on the fine grid (every second pixel: its cells are 2×2 blocks of the frame).
     half = (fw, fh) != (w, h)
-    step = 2 if half else 1
-    if half and fit.dpt[::step, ::step].shape != (fh, fw):
-        raise ValueError(f"fine grid {fh}×{fw} is not the half-size grid of {h}×{w}")
-    pc = np.nan_to_num(_plane_coordinate(fit.dpt[::step, ::step], planes_dpt), nan=0.0)
+
+    def to_fine_grid(a: np.ndarray) -> np.ndarray:
+        if not half:
+            return a
+        if a[::2, ::2].shape == (fh, fw):  # Tenengrad's grid: every second pixel
+            return a[::2, ::2]
+        return cv2.resize(a, (fw, fh), interpolation=cv2.INTER_NEAREST)  # a caller's own grid
+
+    pc = np.nan_to_num(_plane_coordinate(to_fine_grid(fit.dpt), planes_dpt), nan=0.0)
     med = cv2.medianBlur(pc, 3 if half else 5) if min(fh, fw) >= 5 else pc
     big = np.float32(1e6)
     hi_src, lo_src = med, med
     if trusted is not None:
-        t = trusted[::step, ::step]
+        t = to_fine_grid(trusted.view(np.uint8)).view(bool)
         hi_src, lo_src = np.where(t, med, -big), np.where(t, med, big)
     r = max(1, int(round(window_px * fw / w))) | 1
     k = np.ones((r, r), np.uint8)
