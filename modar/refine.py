@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -243,7 +244,7 @@ def _evenly_spaced(D: np.ndarray) -> bool:
     return bool(d.size > 0 and np.all(np.abs(d - d[0]) <= 1e-4 * abs(d[0])) and d[0] != 0)
 
 
-def _band_fits(state: FocusState, D: np.ndarray, kinds: tuple[str, ...]):
+def _band_fits(state: FocusState, D: np.ndarray, kinds: tuple[str, ...]) -> Callable[[FocusState | _Rows, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """The per-band fitter: :func:`_wide_offsets_uniform` for evenly spaced planes, else
     :func:`_wide_offsets_band`."""
     if _evenly_spaced(D):
