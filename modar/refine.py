@@ -13,7 +13,11 @@ Sub-plane depth
     the depth of field the top of the curve is flat over several planes and three samples say
     little: the wide fits use K planes on each side (``FocusAccumulator(neighbours=K)``) — a
     weighted least-squares Gaussian, the centroid above the samples' minimum, or their mean
-    ("hybrid", the default: the two have biases of opposite sign). The fit is done in diopters:
+    ("hybrid", the default: the two have biases of opposite sign). Their support is symmetric
+    about the winner, so at the first and last planes there is none: there (and where the
+    3-point fit one plane from the end runs off its winner) the one-sided samples are matched
+    against the sweep's own focus-curve template, learnt from its interior pixels
+    (:func:`end_template`). The fit is done in diopters:
     defocus blur is linear in ``1/distance`` (``blur = A·d_i·|1/u − 1/s|``), so the focus curve is
     symmetric in diopters, not in millimetres. Plane spacing may be non-uniform.
 
@@ -66,6 +70,7 @@ __all__ = [
     "shoulder",
     "shoulder_reference",
     "uncertainty_mm",
+    "end_template",
 ]
 
 #: Sub-plane interpolations: none (the winning plane), 3-point Gaussian, 3-point parabola, and
@@ -85,6 +90,21 @@ MODEL_ERROR_PLANES = 0.05
 UNCERTAINTY_CALIBRATION = 0.5
 
 _TINY = np.float32(1e-6)
+
+#: The sweep-end fit (:func:`_fit_ends`): widths of the template tried (relative to the sweep's
+#: own curve: the curve is narrower on fine texture, wider on coarse) and the peak positions
+#: tried, in plane spacings from the end plane towards the middle of the sweep (beyond the end by
+#: at most half a spacing: the winner is the end plane; inwards by up to 1.5: on a flat-topped
+#: curve the end plane can win by noise from a peak one plane in).
+END_TEMPLATE_SCALES = tuple(float(v) for v in 2.0 ** np.linspace(-1.0, 1.0, 7))
+END_TEMPLATE_SHIFTS = tuple(float(v) for v in np.round(np.arange(-0.5, 1.5 + 1e-9, 0.1), 6))
+#: A 3-point fit one plane from the end whose vertex lies farther than this from its winner
+#: (plane spacings) has run off its support: the sweep-end fit replaces it.
+END_RUNOFF_PLANES = 0.4
+#: Template bins (plane spacings), calibration pixels and pixels per block of the end fit.
+_TEMPLATE_BIN = 0.1
+_TEMPLATE_PIXELS = 30000
+_END_BLOCK = 8192
 
 
 def plane_diopters(distances_mm: np.ndarray | list[float]) -> np.ndarray:
@@ -478,7 +498,175 @@ def _fit_wide(state: FocusState, D: np.ndarray, idx: np.ndarray, x0: np.ndarray,
         else:
             off, ok, c3 = f[kind]
         _peak_into(out, rows, x0[rows], out.spacing_dpt[rows], off, ok, c3)
+    _fit_ends(state, D, idx, out)
     return out
+
+
+def _sample(state: FocusState, j: int) -> np.ndarray:
+    """The kept response ``j`` planes from the winner (−K…K)."""
+    if j == 0:
+        return state.best
+    if abs(j) == 1:
+        return state.prev if j < 0 else state.next
+    return (state.more_prev if j < 0 else state.more_next)[abs(j) - 2]
+
+
+def _log_samples(state: FocusState, flat: np.ndarray, offsets: range | list[int]) -> np.ndarray:
+    """``ln(f_j / f_0)`` for each ``j`` of ``offsets`` (planes from the winner, within ±K) at the
+    flat pixel indices ``flat``: len(offsets)×P float32."""
+    f0 = np.maximum(state.best.ravel()[flat].astype(np.float32), _TINY)
+    out = np.empty((len(offsets), flat.size), np.float32)
+    for row, j in enumerate(offsets):
+        f = _sample(state, j).ravel()[flat].astype(np.float32)
+        out[row] = np.log(np.maximum(f, f0 * np.float32(1e-3)) / f0)
+    return out
+
+
+def end_template(logs: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sweep's focus curve, learnt from pixels with full support.
+
+    Parameters
+    ----------
+    logs : (2K+1)×P array
+        ``ln(f_j / f_0)`` of each pixel's samples j = −K…K about its winner.
+    offsets : P array
+        Each pixel's fitted peak, in plane spacings from its winner.
+
+    Returns
+    -------
+    (x, T) : arrays
+        ``T(x)``: the mean log response at ``x`` plane spacings from the peak (bins of
+        0.1), made non-increasing in ``x`` and 0 at the peak. Measure, window, optics and plane
+        spacing all shape the curve (a point-sampled disk blur is flat-topped, diffraction
+        rounds it); learning it from the sweep itself needs none of them.
+
+    Examples
+    --------
+    Gaussian curves of sigma 1.5 planes, peaks anywhere within half a plane of the winner:
+
+    >>> import numpy as np
+    >>> p = np.linspace(-0.5, 0.5, 1000)
+    >>> j = np.arange(-3, 4)[:, None]
+    >>> x, T = end_template(-((j - p) ** 2 - p**2) / (2 * 1.5**2), p)
+    >>> round(float(np.interp(1.5, x, T)), 1)  # −1/2 at one sigma
+    -0.5
+    """
+    K = (logs.shape[0] - 1) // 2
+    d = np.abs(np.arange(-K, K + 1, dtype=np.float32)[:, None] - offsets[None, :].astype(np.float32)).ravel()
+    # The samples are relative to the winner, not the peak: at the peak the curve is T(0) higher
+    # than at the winner, a constant the fit's free level absorbs — only the shape matters.
+    nb = int(math.ceil((K + 1) / _TEMPLATE_BIN)) + 1
+    b = np.minimum((d / _TEMPLATE_BIN).astype(np.intp), nb - 1)
+    cnt = np.bincount(b, minlength=nb)
+    tot = np.bincount(b, weights=logs.ravel().astype(np.float64), minlength=nb)
+    x = (np.arange(nb) + 0.5) * _TEMPLATE_BIN
+    good = cnt >= 30
+    if good.sum() < 2:
+        raise ValueError("end_template: too few samples to learn the focus curve")
+    T = np.interp(x, x[good], tot[good] / cnt[good])
+    T = np.minimum.accumulate(T)
+    return x, T - T[0]
+
+
+def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -> None:
+    """Peaks of the pixels that the symmetric wide fits leave without support, in place.
+
+    At the first and last planes the symmetric support is the winner alone (the fit stays on
+    the winning plane: ±0.5 spacing, up to 1.5 where a flat top lets the end plane win by
+    noise); one plane in it is three samples, whose fit on a flat-topped curve can run off its
+    winner. There, the samples towards the middle of the sweep are matched (weighted least
+    squares, weights ``(f/f0)²`` as the wide fit's) against :func:`end_template` shifted by each
+    of :data:`END_TEMPLATE_SHIFTS` and widened by each of :data:`END_TEMPLATE_SCALES`, with a
+    free level; the best match wins. The template needs ≥ 500 pixels with full support and
+    K ≥ 2 neighbours; otherwise nothing changes. Measured on the benchmark's textured scenes
+    (seeds 0 and 1, dense map, away from depth steps): the error of the pixels won by an end
+    plane drops from 0.36 to 0.20 plane spacings (disk renderer) and from 0.15 to 0.08
+    (optical), one plane in from 0.24 to 0.18 (disk); textured 0.114 → 0.102 over all pixels.
+    Costs ~35 ms at 728×544 when a sixth of the pixels sit at an end plane.
+    """
+    n = D.size
+    K = 1 + len(state.more_prev)
+    if K < 2 or n < 3:
+        return
+    ix = state.index  # uint8: cheaper masks than on the intp copy
+    runoff = np.abs(out.offset_planes) > np.float32(END_RUNOFF_PLANES)
+    target = (ix == 0) | (ix == n - 1) | (((ix == 1) | (ix == n - 2)) & runoff)
+    calib = (ix >= K) & (ix <= n - 1 - K) & out.interpolated
+    n_cal = int(np.count_nonzero(calib))
+    if n_cal < 500 or not target.any():
+        return
+    # The template from the better-contrasted half of the fully supported pixels (a regular
+    # subsample: the curve's mean shape needs tens of thousands of samples, not millions).
+    flat = np.flatnonzero(calib.ravel())
+    flat = flat[:: max(1, flat.size // (2 * _TEMPLATE_PIXELS))]
+    logs = _log_samples(state, flat, range(-K, K + 1))
+    drop = -logs.min(axis=0)
+    keep = drop >= np.partition(drop, drop.size // 2)[drop.size // 2]
+    flat, logs = flat[keep], logs[:, keep]
+    step = max(1, flat.size // _TEMPLATE_PIXELS)
+    x, T = end_template(logs[:, ::step], out.offset_planes.ravel()[flat[::step]])
+    # Samples oriented towards the middle of the sweep: j = −1 (beyond the end plane: absent
+    # there, the one outer sample of a pixel one plane in) … K.
+    js = np.arange(-1, K + 1)
+    shifts = np.asarray(END_TEMPLATE_SHIFTS)
+    G = shifts.size
+    # The template at every sample for every (width, shift): (S·G)×J. Beyond its learnt range it
+    # keeps falling (by one e-fold), so a sample far from the peak never fits as if at the top.
+    tab = np.stack([np.interp(np.abs(js - g) / sc, x, T, right=T[-1] - 1.0)
+                    for sc in END_TEMPLATE_SCALES for g in shifts]).astype(np.float32)
+    # Coarse pass on every other shift, then the two shifts either side of the best one.
+    coarse = np.flatnonzero(np.arange(tab.shape[0]) % G % 2 == 0)
+    tab_c = tab[coarse]
+    tab_both = np.concatenate([tab_c * tab_c, tab_c], axis=1)  # M×2J
+    tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
+    Dext = np.concatenate([[2 * D[0] - D[1]], D, [2 * D[-1] - D[-2]]])
+    tflat = np.flatnonzero(target.ravel())
+    for b0 in range(0, tflat.size, _END_BLOCK):
+        tf = tflat[b0:b0 + _END_BLOCK]
+        i0 = idx.ravel()[tf]
+        inward = i0 < n - 1 - i0
+        sgn = np.where(inward, 1, -1)
+        Y = np.empty((js.size, tf.size), np.float32)
+        Y[:, inward] = _log_samples(state, tf[inward], list(js))
+        Y[:, ~inward] = _log_samples(state, tf[~inward], list(-js))
+        plane = i0[None, :] + sgn[None, :] * js[:, None]
+        avail = (plane >= 0) & (plane <= n - 1)
+        # Weighted least squares with a free level: with weights w normalised to sum 1 and
+        # z = w·(y − ȳ), Σw(y − ȳ − t + t̄)² = Σwt² − (Σwt)² − 2·Σzt + const.
+        W = np.where(avail, np.exp(np.float32(2.0) * Y), np.float32(0.0))
+        W /= np.maximum(W.sum(axis=0), _TINY)
+        Y[~avail] = 0.0
+        Z2 = W * (Y - (W * Y).sum(axis=0))
+        Z2 *= np.float32(-2.0)
+        # Pixels × candidates for the search (numpy's argmin is fastest along contiguous rows),
+        # samples × pixels for the refinement's sums.
+        m1 = W.T @ tab_c.T
+        np.square(m1, out=m1)
+        cost = np.concatenate([W, Z2], axis=0).T @ tab_both.T
+        cost -= m1
+        k = np.argmin(cost, axis=1)
+        best_cost = np.take_along_axis(cost, k[:, None], axis=1)[:, 0]
+        best = coarse[k]
+        gi = best % G
+        for d in (-1, 1):
+            ok = (gi + d >= 0) & (gi + d < G)
+            cand = np.where(ok, best + d, best)
+            t = tab_t[:, cand]
+            wt = W * t
+            s1 = wt.sum(axis=0)
+            wt *= t
+            wt += Z2 * t
+            c = wt.sum(axis=0) - s1 * s1
+            better = ok & (c < best_cost)
+            best = np.where(better, cand, best)
+            best_cost = np.where(better, c, best_cost)
+        pc = i0 + sgn * shifts[best % G]
+        dpt = np.interp(pc, np.arange(-1, n + 1, dtype=np.float64), Dext).astype(np.float32)
+        yy, xx = np.unravel_index(tf, idx.shape)
+        out.dpt[yy, xx] = dpt
+        out.depth_mm[yy, xx] = _to_mm(dpt)
+        out.offset_planes[yy, xx] = (pc - i0).astype(np.float32)
+        out.interpolated[yy, xx] = True
 
 
 def _curv3(fm: np.ndarray, f0: np.ndarray, fp: np.ndarray) -> np.ndarray:

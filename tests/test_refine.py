@@ -100,6 +100,63 @@ def test_wide_fit_keeps_a_symmetric_window_at_the_ends():
     assert 2.8 <= float(fit.dpt[0, 0]) <= 3.0
 
 
+def _state_of_curves(full, dpt, K):
+    """A FocusState from full focus curves (n×H×W): the winner and K neighbours on each side."""
+    n = full.shape[0]
+    idx = np.argmax(full, 0)
+
+    def take(j):
+        inside = (idx + j >= 0) & (idx + j < n)
+        return np.where(inside, np.take_along_axis(full, np.clip(idx + j, 0, n - 1)[None], 0)[0], 0).astype(np.float32)
+
+    return FocusState(best=take(0), index=idx.astype(np.uint8), prev=take(-1), next=take(1), composite=None,
+                      distances_mm=list(1000.0 / dpt), scale=1.0, measure="test",
+                      more_prev=[take(-j) for j in range(2, K + 1)], more_next=[take(j) for j in range(2, K + 1)])
+
+
+@pytest.mark.parametrize("shape", ["gaussian", "flat-top"])
+def test_sweep_ends_are_fitted_against_the_sweeps_own_curve(rng, monkeypatch, shape):
+    # Peaks everywhere, the two ends included (up to half a plane beyond them): the symmetric
+    # wide fit has no support at an end plane; the template learnt from the interior pixels
+    # recovers those peaks, and leaves every other pixel as it was.
+    import modar.refine as mr
+
+    n, K, h, w = 14, 4, 60, 80
+    dpt = 3.0 - 0.125 * np.arange(n)
+    mu = rng.uniform(-0.45, n - 0.55, (h, w))
+    k = np.arange(n)[:, None, None]
+    if shape == "gaussian":
+        clean = 200 * np.exp(-((k - mu) ** 2) / (2 * rng.uniform(1.2, 1.8, (h, w)) ** 2))
+    else:  # the point-sampled disk renderer: exactly sharp within ±1.2 planes
+        clean = 200 / (1 + (np.maximum(np.abs(k - mu) - 1.2, 0) / 1.5) ** 2)
+    full = (clean * (1 + 0.01 * rng.standard_normal((n, h, w)))).astype(np.float32)
+    st = _state_of_curves(full, dpt, K)
+    idx = st.index.astype(int)
+    pc = lambda fit: np.interp(-fit.dpt, -dpt, np.arange(n), left=np.nan, right=np.nan)  # noqa: E731
+    ext = lambda fit: (3.0 - fit.dpt) / 0.125  # noqa: E731  (plane coordinate, also beyond the ends)
+    with_ends = fit_peak(st, interpolation="hybrid")
+    monkeypatch.setattr(mr, "_fit_ends", lambda *a: None)
+    without = fit_peak(st, interpolation="hybrid")
+    ends = (idx == 0) | (idx == n - 1)
+    assert ends.sum() > 200 and (idx == 0).any() and (idx == n - 1).any()
+    err_with = np.abs(ext(with_ends) - mu)
+    err_without = np.abs(ext(without) - mu)
+    assert err_with[ends].mean() < 0.5 * err_without[ends].mean()
+    assert err_with[ends].mean() < 0.12
+    # Interior pixels (full support) are the wide fit's own.
+    inner = (idx >= K) & (idx <= n - 1 - K)
+    assert np.array_equal(with_ends.dpt[inner], without.dpt[inner])
+    assert np.isfinite(pc(with_ends)[inner]).all()
+
+
+def test_sweep_end_fit_needs_interior_pixels_to_learn_from():
+    # One pixel at an end plane and nothing to learn the curve from: the fit stays on the plane.
+    dpt = 3.0 - 0.1 * np.arange(10)
+    curve = 80 * np.exp(-((np.arange(10) - 0.3) ** 2) / 2.0)
+    fit = fit_peak(_state(curve, dpt, K=4), interpolation="hybrid")
+    assert float(fit.dpt[0, 0]) == pytest.approx(3.0)
+
+
 def test_reliability_rejects_a_flat_region_and_accepts_texture(rng):
     h, w = 40, 80
     base = cv2.GaussianBlur((rng.random((h, w)) * 255).astype(np.float32), (0, 0), 0.8)
