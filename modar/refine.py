@@ -101,6 +101,10 @@ END_TEMPLATE_SHIFTS = tuple(float(v) for v in np.round(np.arange(-0.5, 1.5 + 1e-
 #: A 3-point fit one plane from the end whose vertex lies farther than this from its winner
 #: (plane spacings) has run off its support: the sweep-end fit replaces it.
 END_RUNOFF_PLANES = 0.4
+#: One-sided samples cannot tell a wide curve peaking at the end plane from a narrow one
+#: peaking inside (a flat top seen from one side): each width is charged this fraction of the
+#: pixel's own sample variance per octave² away from the sweep's template.
+END_WIDTH_PRIOR = 0.1
 #: Template bins (plane spacings), calibration pixels and pixels per block of the end fit.
 _TEMPLATE_BIN = 0.1
 _TEMPLATE_PIXELS = 30000
@@ -576,13 +580,15 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     noise); one plane in it is three samples, whose fit on a flat-topped curve can run off its
     winner. There, the samples towards the middle of the sweep are matched (weighted least
     squares, weights ``(f/f0)²`` as the wide fit's) against :func:`end_template` shifted by each
-    of :data:`END_TEMPLATE_SHIFTS` and widened by each of :data:`END_TEMPLATE_SCALES`, with a
-    free level; the best match wins. The template needs ≥ 500 pixels with full support and
-    K ≥ 2 neighbours; otherwise nothing changes. Measured on the benchmark's textured scenes
-    (seeds 0 and 1, dense map, away from depth steps): the error of the pixels won by an end
-    plane drops from 0.36 to 0.20 plane spacings (disk renderer) and from 0.15 to 0.08
-    (optical), one plane in from 0.24 to 0.18 (disk); textured 0.114 → 0.102 over all pixels.
-    Costs ~35 ms at 728×544 when a sixth of the pixels sit at an end plane.
+    of :data:`END_TEMPLATE_SHIFTS` and widened by each of :data:`END_TEMPLATE_SCALES` (with
+    :data:`END_WIDTH_PRIOR` against widths far from the template's), with a free level; the
+    best match wins, its shift refined to 0.1 plane. The template needs ≥ 500 pixels with full
+    support and K ≥ 2 neighbours; otherwise nothing changes. Measured on the benchmark's
+    textured scenes (seeds 0 and 1, dense map, away from depth steps): the error of the pixels
+    won by an end plane drops from 0.36 to 0.16 plane spacings (disk renderer) and from 0.15 to
+    0.10 (optical), one plane in from 0.24 to 0.18 (disk); over all pixels textured 0.114 →
+    0.101, edges 0.476 → 0.414. Costs ~35 ms at 728×544 when a sixth of the pixels sit at an
+    end plane, ~120 ms at 1456×1088.
     """
     n = D.size
     K = 1 + len(state.more_prev)
@@ -619,6 +625,8 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     tab_c = tab[coarse]
     tab_both = np.concatenate([tab_c * tab_c, tab_c], axis=1)  # M×2J
     tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
+    pen = np.repeat(np.log2(np.asarray(END_TEMPLATE_SCALES)) ** 2, G).astype(np.float32)  # octaves²
+    pen_c = pen[coarse]
     Dext = np.concatenate([[2 * D[0] - D[1]], D, [2 * D[-1] - D[-2]]])
     tflat = np.flatnonzero(target.ravel())
     for b0 in range(0, tflat.size, _END_BLOCK):
@@ -644,6 +652,8 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
         np.square(m1, out=m1)
         cost = np.concatenate([W, Z2], axis=0).T @ tab_both.T
         cost -= m1
+        prior = np.float32(END_WIDTH_PRIOR) * (Z2 * Y).sum(axis=0) * np.float32(-0.5)  # × Σw(y − ȳ)²
+        cost += prior[:, None] * pen_c[None, :]
         k = np.argmin(cost, axis=1)
         best_cost = np.take_along_axis(cost, k[:, None], axis=1)[:, 0]
         best = coarse[k]
@@ -656,7 +666,7 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
             s1 = wt.sum(axis=0)
             wt *= t
             wt += Z2 * t
-            c = wt.sum(axis=0) - s1 * s1
+            c = wt.sum(axis=0) - s1 * s1 + prior * pen[cand]
             better = ok & (c < best_cost)
             best = np.where(better, cand, best)
             best_cost = np.where(better, c, best_cost)
