@@ -41,7 +41,11 @@ per guide; lines of ≥ 96 samples solved by a partitioned solver. Re-filling th
 threshold change: 60 ms → ~8 ms on one core. ``depth_edges`` makes the smoother stop at steps of
 the measured depth too (the composite shows none where one textured surface stands before
 another): edges 0.629 → 0.548, textured 0.1232 → 0.1198 planes (``sigma_depth`` 1; the default
-method uses 2, which costs the demo room less).
+method uses 2, which costs the demo room less). Interpolating the half-resolution result back
+with each measured pixel's taps weighted by their closeness to its own value (``sigma_data``,
+joint bilateral upsampling) keeps the measured steps as sharp as at full resolution: textured /
+edges 0.1008 / 0.414 → 0.0998 / 0.397 on seeds 0–1, 0.1231 / 0.444 → 0.1222 / 0.426 on the
+held-out seed 2 (σ 0.3 … 0.75 plane spacings alike; 0.5 chosen), ~8 ms at 728×544.
 """
 
 from __future__ import annotations
@@ -602,6 +606,11 @@ def fill(
         front of another). The factorisation then depends on it too: give a cache per depth map.
     sigma_depth : float
         Depth step (plane spacings) that divides the coupling by e.
+    sigma_data : float
+        With ``downscale`` > 1 and > 0: the coarse result is interpolated back with each
+        pixel's four bilinear taps also weighted by ``exp(−(tap − value)²/2σ²)`` where the pixel
+        has data (joint bilateral upsampling, the data as the guide; σ in the values' units), so
+        a pixel next to a depth step takes the taps of its own side instead of a blend of both.
     **kw
         The method's own parameters.
     """
@@ -616,6 +625,72 @@ def fill(
     return fill_checked(v, c, guide, method=method, detrend=detrend, downscale=f, cache=cache, **kw)
 
 
+def _taps_x2(low: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """The four bilinear taps of an exact 2× upsampling (cv2's INTER_LINEAR, centres aligned)
+    as full-size images with their weights: output column 2j samples j − ¼, 2j+1 samples j + ¼,
+    so the nearer tap (j) weighs ¾ and the other (j∓1, clamped at the border) ¼; rows alike."""
+    def other(a: np.ndarray, axis: int) -> np.ndarray:
+        n = a.shape[axis]
+        out = np.empty(a.shape[:axis] + (2 * n,) + a.shape[axis + 1:], a.dtype)
+        ev = [slice(None)] * a.ndim
+        od = [slice(None)] * a.ndim
+        ev[axis], od[axis] = slice(0, None, 2), slice(1, None, 2)
+        lo = np.take(a, np.r_[0, 0:n - 1], axis=axis)  # j − 1, clamped
+        hi = np.take(a, np.r_[1:n, n - 1], axis=axis)  # j + 1, clamped
+        out[tuple(ev)] = lo
+        out[tuple(od)] = hi
+        return out
+
+    rows = [(np.repeat(low, 2, axis=0), 0.75), (other(low, 0), 0.25)]
+    return [(np.repeat(r, 2, axis=1), wr * 0.75) for r, wr in rows] + [(other(r, 1), wr * 0.25) for r, wr in rows]
+
+
+def _upsample_to_data(low: np.ndarray, shape: tuple[int, int], v: np.ndarray, c: np.ndarray, sigma: float) -> np.ndarray:
+    """Bilinear upsampling of ``low`` to ``shape`` whose four taps are also weighted, at the
+    pixels with data (``c > 0``), by how close each is to the pixel's own value
+    (``exp(−(tap − value)²/2σ²)``: joint bilateral upsampling with the data as the guide). Next
+    to a depth step a pixel takes the taps of its own side instead of a blend of both."""
+    h, w = shape
+    hl, wl = low.shape
+    if (h, w) == (2 * hl, 2 * wl):
+        taps = [(t, np.float32(wt)) for t, wt in _taps_x2(low)]
+    else:
+        # Any other size: cv2's INTER_LINEAR positions, the edge taps clamped as its
+        # replicated border is.
+        sy = (np.arange(h, dtype=np.float64) + 0.5) * (hl / h) - 0.5
+        sx = (np.arange(w, dtype=np.float64) + 0.5) * (wl / w) - 0.5
+        y0, x0 = np.floor(sy), np.floor(sx)
+        fy = (sy - y0).astype(np.float32)[:, None]
+        fx = (sx - x0).astype(np.float32)[None, :]
+        y0, x0 = y0.astype(np.intp), x0.astype(np.intp)
+        taps = []
+        for ry, wy in ((np.clip(y0, 0, hl - 1), 1 - fy), (np.clip(y0 + 1, 0, hl - 1), fy)):
+            band = low[ry]
+            for cx, wx in ((np.clip(x0, 0, wl - 1), 1 - fx), (np.clip(x0 + 1, 0, wl - 1), fx)):
+                taps.append((np.take(band, cx, axis=1), wy * wx))
+    # −1/2σ² where the pixel has data, 0 (weight 1: plain bilinear) where it has none.
+    inv = np.where(c > 0, np.float32(-0.5 / (sigma * sigma)), np.float32(0.0))
+    num = np.empty((h, w), np.float32)
+    den = np.empty((h, w), np.float32)
+    d = np.empty((h, w), np.float32)
+    for k, (tap, wt) in enumerate(taps):
+        np.subtract(tap, v, out=d)
+        np.square(d, out=d)
+        d *= inv
+        cv2.exp(d, d)
+        d += np.float32(1e-6)  # far from every tap: bilinear, not 0/0
+        d *= wt
+        if k == 0:
+            den[...] = d
+            np.multiply(d, tap, out=num)
+        else:
+            den += d
+            d *= tap
+            num += d
+    num /= den
+    return num
+
+
 def fill_checked(
     v: np.ndarray,
     c: np.ndarray,
@@ -627,6 +702,7 @@ def fill_checked(
     cache: dict | None = None,
     depth_edges: tuple[np.ndarray, np.ndarray] | None = None,
     sigma_depth: float = 1.0,
+    sigma_data: float = 0.0,
     **kw: float,
 ) -> np.ndarray:
     """:func:`fill` without the input checks, for callers that guarantee them: float32 H×W
@@ -676,7 +752,10 @@ def fill_checked(
     if holes.any():
         out = np.where(holes, pushpull_fill(vs, cs), out).astype(np.float32)
     if f > 1:
-        out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
+        if sigma_data > 0:
+            out = _upsample_to_data(out, (h, w), v, c, float(sigma_data))
+        else:
+            out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
     if trend is not None:
         out += trend
     return out

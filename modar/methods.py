@@ -105,10 +105,12 @@ class DepthMethod:
         How unreliable pixels are filled (see :mod:`modar.densify`).
     fill_params : dict
         Keyword arguments of :func:`modar.densify.fill` (e.g. ``{"lam": 30, "sigma_color": 8}``;
-        default ``{"detrend": True, "downscale": 2, "sigma_depth": 2.0}``: fill the residual from
-        the best plane in diopters, at half resolution, and stop the smoothing where the measured
-        depth of two reliable neighbours differs by a few plane spacings, as it stops at the
-        composite's edges; ``sigma_depth`` 0 = the composite's edges only).
+        default ``{"detrend": True, "downscale": 2, "sigma_depth": 2.0, "sigma_data": 0.5}``:
+        fill the residual from the best plane in diopters, at half resolution, and stop the
+        smoothing where the measured depth of two reliable neighbours differs by a few plane
+        spacings, as it stops at the composite's edges (``sigma_depth`` 0 = the composite's
+        edges only); back at full resolution each measured pixel takes the half-resolution
+        values nearest its own (``sigma_data``, plane spacings; 0 = plain bilinear).
     confidence_db : float
         > 0: measured pixels weigh into the fill from 0 at the threshold to 1 at
         ``min_reliability_db + confidence_db`` (a soft threshold); 0: every kept pixel weighs 1.
@@ -142,7 +144,8 @@ class DepthMethod:
     despeckle_planes: float = 1.0
     median_planes: float = 1.0
     densify: str = "fgs"
-    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 2.0})
+    fill_params: dict[str, Any] = field(default_factory=lambda: {"detrend": True, "downscale": 2, "sigma_depth": 2.0,
+                                                                 "sigma_data": 0.5})
     confidence_db: float = 3.0
     fine_planes: float = 1.5
 
@@ -582,6 +585,9 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             if fill_cache is not None and "guide" in fill_cache:
                 state_fill.setdefault("guide", fill_cache["guide"])
             fill_cache = state_fill
+        if float(params.get("sigma_data", 0.0)) > 0:
+            # In plane spacings in the method, in diopters for the fill.
+            params["sigma_data"] = float(params["sigma_data"]) * float(np.median(np.abs(np.diff(planes_dpt))))
         d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, depth_edges=depth_edges, **params)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
         half = 0.5 * (hi - lo) / max(1, planes_dpt.size - 1)

@@ -142,3 +142,49 @@ def test_median_outliers_rejects_spikes(rng):
     valid[0:3, :] = False
     out = median_outliers(v, valid, max_diff=0.5)
     assert not out[10, 10] and out[15:, :].all() and not out[0:3].any()
+
+
+@pytest.mark.parametrize("shape", [(40, 80), (39, 81)])  # the exact 2× path and any other size
+def test_upsampling_to_the_data_is_bilinear_without_data_and_keeps_a_step(rng, shape):
+    # A half-resolution fill straddles a step (its boundary cell mixes both sides); bilinear
+    # interpolation back spreads that mix over two full-resolution pixels each side, the
+    # data-weighted one puts every measured pixel on its own side.
+    import cv2
+
+    from modar.densify import _upsample_to_data
+
+    h, w = shape
+    low_shape = (-(-h // 2), -(-w // 2))
+    low = rng.normal(0.0, 1.0, low_shape).astype(np.float32)
+    none = np.zeros((h, w), np.float32)
+    assert np.allclose(_upsample_to_data(low, (h, w), low[:1, :1].repeat(h, 0).repeat(w, 1), none, 0.5),
+                       cv2.resize(low, (w, h), interpolation=cv2.INTER_LINEAR), atol=1e-6)
+    xx = np.mgrid[0:h, 0:w][1]
+    truth = np.where(xx < 41, 2.0, 8.0).astype(np.float32)
+    noisy = truth + rng.normal(0, 0.05, (h, w)).astype(np.float32)
+    coarse = cv2.resize(truth, (low_shape[1], low_shape[0]), interpolation=cv2.INTER_AREA)
+    bilinear = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    ones = np.ones((h, w), np.float32)
+    ours = _upsample_to_data(coarse, (h, w), noisy, ones, 0.5)
+    band = (slice(None), slice(38, 44))
+    assert np.abs(bilinear - truth)[band].mean() > 0.5
+    assert np.abs(ours - truth)[band].mean() < 0.5 * np.abs(bilinear - truth)[band].mean()
+    if shape == (40, 80):  # cells aligned with the step: no tap has to mix both sides
+        assert np.abs(ours - truth)[band].mean() < 0.1
+    # Away from the step it is the bilinear result (the taps agree with the data).
+    assert np.allclose(ours[:, 5:30], bilinear[:, 5:30], atol=1e-3)
+
+
+def test_fill_at_half_resolution_keeps_measured_steps_sharp(rng):
+    h, w = 40, 80
+    xx = np.mgrid[0:h, 0:w][1]
+    truth = np.where(xx < 41, 2.0, 8.0).astype(np.float32)
+    noisy = truth + rng.normal(0, 0.05, (h, w)).astype(np.float32)
+    guide = rng.normal(128, 3, (h, w)).astype(np.float32)
+    conf = np.ones((h, w), np.float32)
+    ok = np.ones((h, w), bool)
+    kw = dict(method="fgs", lam=200.0, downscale=2, depth_edges=(noisy, ok))
+    plain = fill(noisy, conf, guide, **kw)
+    sharp = fill(noisy, conf, guide, sigma_data=0.5, **kw)
+    band = (slice(None), slice(38, 44))
+    assert np.abs(sharp - truth)[band].mean() < 0.5 * np.abs(plain - truth)[band].mean()

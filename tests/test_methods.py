@@ -140,8 +140,10 @@ def test_the_fine_winner_undoes_the_window_bleeding_across_a_depth_step(rng, mon
     for name, planes, steps in (("off", 0.0, methods.FINE_STEP_PLANES), ("reject", 1.5, np.inf),
                                 ("default", 1.5, methods.FINE_STEP_PLANES)):
         monkeypatch.setattr(methods, "FINE_STEP_PLANES", steps)
-        # (min_shoulder off: it also rejects some of the mixed curves at the step)
-        r = estimate(frames, distances, METHODS["default"].replace(fine_planes=planes, min_shoulder=0.0))
+        # (min_shoulder off: it also rejects some of the mixed curves at the step; the fill's
+        # plain bilinear upsampling: the data-weighted one also sharpens the step, apart)
+        fp = {**METHODS["default"].fill_params, "sigma_data": 0.0}
+        r = estimate(frames, distances, METHODS["default"].replace(fine_planes=planes, min_shoulder=0.0, fill_params=fp))
         err[name] = float(np.abs(r.depth("dense") - truth)[band].mean())
         err[name + " sparse"] = float(np.nanmean(np.abs(r.depth("sparse") - truth)[:, 48:52]))
         if name == "reject":  # rejected as measured where the fine window sees the far half sharp
