@@ -45,7 +45,7 @@ method uses 2, which costs the demo room less). Interpolating the half-resolutio
 with each measured pixel's taps weighted by their closeness to its own value (``sigma_data``,
 joint bilateral upsampling) keeps the measured steps as sharp as at full resolution: textured /
 edges 0.1008 / 0.414 → 0.0998 / 0.397 on seeds 0–1, 0.1231 / 0.444 → 0.1222 / 0.426 on the
-held-out seed 2 (σ 0.3 … 0.75 plane spacings alike; 0.5 chosen), ~8 ms at 728×544.
+held-out seed 2 (σ 0.3 … 0.75 plane spacings alike; 0.5 chosen), ~5 ms at 728×544.
 """
 
 from __future__ import annotations
@@ -625,24 +625,23 @@ def fill(
     return fill_checked(v, c, guide, method=method, detrend=detrend, downscale=f, cache=cache, **kw)
 
 
-def _taps_x2(low: np.ndarray) -> list[tuple[np.ndarray, float]]:
-    """The four bilinear taps of an exact 2× upsampling (cv2's INTER_LINEAR, centres aligned)
-    as full-size images with their weights: output column 2j samples j − ¼, 2j+1 samples j + ¼,
-    so the nearer tap (j) weighs ¾ and the other (j∓1, clamped at the border) ¼; rows alike."""
-    def other(a: np.ndarray, axis: int) -> np.ndarray:
-        n = a.shape[axis]
-        out = np.empty(a.shape[:axis] + (2 * n,) + a.shape[axis + 1:], a.dtype)
-        ev = [slice(None)] * a.ndim
-        od = [slice(None)] * a.ndim
-        ev[axis], od[axis] = slice(0, None, 2), slice(1, None, 2)
-        lo = np.take(a, np.r_[0, 0:n - 1], axis=axis)  # j − 1, clamped
-        hi = np.take(a, np.r_[1:n, n - 1], axis=axis)  # j + 1, clamped
-        out[tuple(ev)] = lo
-        out[tuple(od)] = hi
-        return out
-
-    rows = [(np.repeat(low, 2, axis=0), 0.75), (other(low, 0), 0.25)]
-    return [(np.repeat(r, 2, axis=1), wr * 0.75) for r, wr in rows] + [(other(r, 1), wr * 0.25) for r, wr in rows]
+def _weighted_taps(taps: list[tuple[np.ndarray, np.ndarray | float]], v: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Σ wᵢ·gᵢ·tapᵢ / Σ wᵢ·gᵢ with ``gᵢ = exp(k·(tapᵢ − v)²) + 1e-6`` (the small floor: far from
+    every tap the bilinear weights decide, not 0/0)."""
+    num = np.zeros(v.shape, np.float32)
+    den = np.zeros(v.shape, np.float32)
+    for tap, wt in taps:
+        d = tap - v
+        np.square(d, out=d)
+        d *= k
+        cv2.exp(d, d)
+        d += np.float32(1e-6)
+        d *= wt
+        den += d
+        d *= tap
+        num += d
+    num /= den
+    return num
 
 
 def _upsample_to_data(low: np.ndarray, shape: tuple[int, int], v: np.ndarray, c: np.ndarray, sigma: float) -> np.ndarray:
@@ -652,43 +651,34 @@ def _upsample_to_data(low: np.ndarray, shape: tuple[int, int], v: np.ndarray, c:
     to a depth step a pixel takes the taps of its own side instead of a blend of both."""
     h, w = shape
     hl, wl = low.shape
-    if (h, w) == (2 * hl, 2 * wl):
-        taps = [(t, np.float32(wt)) for t, wt in _taps_x2(low)]
-    else:
-        # Any other size: cv2's INTER_LINEAR positions, the edge taps clamped as its
-        # replicated border is.
-        sy = (np.arange(h, dtype=np.float64) + 0.5) * (hl / h) - 0.5
-        sx = (np.arange(w, dtype=np.float64) + 0.5) * (wl / w) - 0.5
-        y0, x0 = np.floor(sy), np.floor(sx)
-        fy = (sy - y0).astype(np.float32)[:, None]
-        fx = (sx - x0).astype(np.float32)[None, :]
-        y0, x0 = y0.astype(np.intp), x0.astype(np.intp)
-        taps = []
-        for ry, wy in ((np.clip(y0, 0, hl - 1), 1 - fy), (np.clip(y0 + 1, 0, hl - 1), fy)):
-            band = low[ry]
-            for cx, wx in ((np.clip(x0, 0, wl - 1), 1 - fx), (np.clip(x0 + 1, 0, wl - 1), fx)):
-                taps.append((np.take(band, cx, axis=1), wy * wx))
     # −1/2σ² where the pixel has data, 0 (weight 1: plain bilinear) where it has none.
-    inv = np.where(c > 0, np.float32(-0.5 / (sigma * sigma)), np.float32(0.0))
-    num = np.empty((h, w), np.float32)
-    den = np.empty((h, w), np.float32)
-    d = np.empty((h, w), np.float32)
-    for k, (tap, wt) in enumerate(taps):
-        np.subtract(tap, v, out=d)
-        np.square(d, out=d)
-        d *= inv
-        cv2.exp(d, d)
-        d += np.float32(1e-6)  # far from every tap: bilinear, not 0/0
-        d *= wt
-        if k == 0:
-            den[...] = d
-            np.multiply(d, tap, out=num)
-        else:
-            den += d
-            d *= tap
-            num += d
-    num /= den
-    return num
+    k = np.where(c > 0, np.float32(-0.5 / (sigma * sigma)), np.float32(0.0))
+    if (h, w) == (2 * hl, 2 * wl):
+        # Exact 2×: output column 2j samples j − ¼ (taps j − 1 and j, weights ¼ and ¾), 2j + 1
+        # samples j + ¼ (taps j and j + 1, ¾ and ¼); rows alike. Each of the four parity
+        # sub-grids is low-res sized and its taps are shifted views of the edge-padded input.
+        pad = np.pad(low, 1, mode="edge")
+        out = np.empty((h, w), np.float32)
+        sl = {0: ((0, 0.25), (1, 0.75)), 1: ((1, 0.75), (2, 0.25))}
+        for py in (0, 1):
+            for px in (0, 1):
+                taps = [(pad[oy:oy + hl, ox:ox + wl], np.float32(wy * wx)) for oy, wy in sl[py] for ox, wx in sl[px]]
+                out[py::2, px::2] = _weighted_taps(taps, v[py::2, px::2], k[py::2, px::2])
+        return out
+    # Any other size: cv2's INTER_LINEAR positions, the edge taps clamped as its replicated
+    # border is; the taps as full-size images.
+    sy = (np.arange(h, dtype=np.float64) + 0.5) * (hl / h) - 0.5
+    sx = (np.arange(w, dtype=np.float64) + 0.5) * (wl / w) - 0.5
+    y0, x0 = np.floor(sy), np.floor(sx)
+    fy = (sy - y0).astype(np.float32)[:, None]
+    fx = (sx - x0).astype(np.float32)[None, :]
+    y0, x0 = y0.astype(np.intp), x0.astype(np.intp)
+    taps = []
+    for ry, wy in ((np.clip(y0, 0, hl - 1), 1 - fy), (np.clip(y0 + 1, 0, hl - 1), fy)):
+        band = low[ry]
+        for cx, wx in ((np.clip(x0, 0, wl - 1), 1 - fx), (np.clip(x0 + 1, 0, wl - 1), fx)):
+            taps.append((np.take(band, cx, axis=1), wy * wx))
+    return _weighted_taps(taps, v, k)
 
 
 def fill_checked(

@@ -623,10 +623,9 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     # Coarse pass on every other shift, then the two shifts either side of the best one.
     coarse = np.flatnonzero(np.arange(tab.shape[0]) % G % 2 == 0)
     tab_c = tab[coarse]
-    tab_both = np.concatenate([tab_c * tab_c, tab_c], axis=1)  # M×2J
-    tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
     pen = np.repeat(np.log2(np.asarray(END_TEMPLATE_SCALES)) ** 2, G).astype(np.float32)  # octaves²
-    pen_c = pen[coarse]
+    tab_both = np.concatenate([tab_c * tab_c, tab_c, pen[coarse][:, None]], axis=1)  # M×(2J+1)
+    tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
     Dext = np.concatenate([[2 * D[0] - D[1]], D, [2 * D[-1] - D[-2]]])
     tflat = np.flatnonzero(target.ravel())
     for b0 in range(0, tflat.size, _END_BLOCK):
@@ -648,12 +647,13 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
         Z2 *= np.float32(-2.0)
         # Pixels × candidates for the search (numpy's argmin is fastest along contiguous rows),
         # samples × pixels for the refinement's sums.
+        # The width prior is END_WIDTH_PRIOR · Σw(y − ȳ)² per octave²: one more row of the
+        # product (data) and column (table).
+        prior = np.float32(END_WIDTH_PRIOR) * (Z2 * Y).sum(axis=0) * np.float32(-0.5)
         m1 = W.T @ tab_c.T
         np.square(m1, out=m1)
-        cost = np.concatenate([W, Z2], axis=0).T @ tab_both.T
+        cost = np.concatenate([W, Z2, prior[None, :]], axis=0).T @ tab_both.T
         cost -= m1
-        prior = np.float32(END_WIDTH_PRIOR) * (Z2 * Y).sum(axis=0) * np.float32(-0.5)  # × Σw(y − ȳ)²
-        cost += prior[:, None] * pen_c[None, :]
         k = np.argmin(cost, axis=1)
         best_cost = np.take_along_axis(cost, k[:, None], axis=1)[:, 0]
         best = coarse[k]
