@@ -645,10 +645,9 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
         Y[~avail] = 0.0
         Z2 = W * (Y - (W * Y).sum(axis=0))
         Z2 *= np.float32(-2.0)
-        # Pixels × candidates for the search (numpy's argmin is fastest along contiguous rows),
-        # samples × pixels for the refinement's sums.
         # The width prior is END_WIDTH_PRIOR · Σw(y − ȳ)² per octave²: one more row of the
-        # product (data) and column (table).
+        # product (data) and column (table). Pixels × candidates for the search (numpy's argmin
+        # is fastest along contiguous rows), samples × pixels for the refinement's sums.
         prior = np.float32(END_WIDTH_PRIOR) * (Z2 * Y).sum(axis=0) * np.float32(-0.5)
         m1 = W.T @ tab_c.T
         np.square(m1, out=m1)
