@@ -587,8 +587,8 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     textured scenes (seeds 0 and 1, dense map, away from depth steps): the error of the pixels
     won by an end plane drops from 0.36 to 0.16 plane spacings (disk renderer) and from 0.15 to
     0.10 (optical), one plane in from 0.24 to 0.18 (disk); over all pixels textured 0.114 →
-    0.101, edges 0.476 → 0.414. Costs ~35 ms at 728×544 when a sixth of the pixels sit at an
-    end plane, ~120 ms at 1456×1088.
+    0.101, edges 0.476 → 0.414. Costs ~27 ms at 728×544 when a sixth of the pixels sit at an
+    end plane, ~75 ms at 1456×1088 (sharing one fit within 2×2 blocks: 0.0998 → 0.0999).
     """
     n = D.size
     K = 1 + len(state.more_prev)
@@ -627,7 +627,21 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     tab_both = np.concatenate([tab_c * tab_c, tab_c, pen[coarse][:, None]], axis=1)  # M×(2J+1)
     tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
     Dext = np.concatenate([[2 * D[0] - D[1]], D, [2 * D[-1] - D[-2]]])
-    tflat = np.flatnonzero(target.ravel())
+    # The windowed responses change little from one pixel to the next (the window is several
+    # pixels wide, the measure aggregated on a coarser grid): a target pixel whose 2×2 block's
+    # first pixel (even row, even column) is a target with the same winner takes that pixel's
+    # peak — the fit runs on a quarter of the targets where the depth is smooth.
+    h, w = ix.shape
+    anchor_t, anchor_i = target[::2, ::2], ix[::2, ::2]
+    follows = []
+    fit_here = target.copy()
+    for py, px in ((0, 1), (1, 0), (1, 1)):
+        sub_t = target[py::2, px::2]
+        hh, ww = sub_t.shape
+        f = sub_t & anchor_t[:hh, :ww] & (ix[py::2, px::2] == anchor_i[:hh, :ww])
+        fit_here[py::2, px::2] &= ~f
+        follows.append((py, px, f))
+    tflat = np.flatnonzero(fit_here.ravel())
     for b0 in range(0, tflat.size, _END_BLOCK):
         tf = tflat[b0:b0 + _END_BLOCK]
         i0 = idx.ravel()[tf]
@@ -676,6 +690,10 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
         out.depth_mm[yy, xx] = _to_mm(dpt)
         out.offset_planes[yy, xx] = (pc - i0).astype(np.float32)
         out.interpolated[yy, xx] = True
+    for py, px, f in follows:
+        hh, ww = f.shape
+        for a in (out.dpt, out.depth_mm, out.offset_planes, out.interpolated):
+            np.copyto(a[py::2, px::2], a[::2, ::2][:hh, :ww], where=f)
 
 
 def _curv3(fm: np.ndarray, f0: np.ndarray, fp: np.ndarray) -> np.ndarray:

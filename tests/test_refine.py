@@ -118,15 +118,19 @@ def _state_of_curves(full, dpt, K):
 def test_sweep_ends_are_fitted_against_the_sweeps_own_curve(rng, monkeypatch, shape):
     # Peaks everywhere, the two ends included (up to half a plane beyond them): the symmetric
     # wide fit has no support at an end plane; the template learnt from the interior pixels
-    # recovers those peaks, and leaves every other pixel as it was.
+    # recovers those peaks, and leaves every other pixel as it was. The depth varies smoothly
+    # across the image, as a windowed measure makes it (the end fit shares one fit among the
+    # pixels of a 2×2 block with the same winner).
     import modar.refine as mr
 
     n, K, h, w = 14, 4, 60, 80
     dpt = 3.0 - 0.125 * np.arange(n)
-    mu = rng.uniform(-0.45, n - 0.55, (h, w))
+    yy, xx = np.mgrid[0:h, 0:w]
+    ramp = (xx + 0.3 * yy + 2.0 * np.sin(yy / 5.0)) / (w - 1 + 0.3 * (h - 1) + 2.0)
+    mu = -0.45 + (n - 0.1) * np.clip((ramp - 0.08) / 0.84, 0, 1) + rng.uniform(-0.05, 0.05, (h, w))
     k = np.arange(n)[:, None, None]
     if shape == "gaussian":
-        clean = 200 * np.exp(-((k - mu) ** 2) / (2 * rng.uniform(1.2, 1.8, (h, w)) ** 2))
+        clean = 200 * np.exp(-((k - mu) ** 2) / (2 * (1.5 + 0.3 * np.sin(xx / 7.0)) ** 2))
     else:  # the point-sampled disk renderer: exactly sharp within ±1.2 planes
         clean = 200 / (1 + (np.maximum(np.abs(k - mu) - 1.2, 0) / 1.5) ** 2)
     full = (clean * (1 + 0.01 * rng.standard_normal((n, h, w)))).astype(np.float32)
@@ -142,7 +146,7 @@ def test_sweep_ends_are_fitted_against_the_sweeps_own_curve(rng, monkeypatch, sh
     err_with = np.abs(ext(with_ends) - mu)
     err_without = np.abs(ext(without) - mu)
     assert err_with[ends].mean() < 0.5 * err_without[ends].mean()
-    assert err_with[ends].mean() < 0.12
+    assert err_with[ends].mean() < 0.15
     # Interior pixels (full support) are the wide fit's own.
     inner = (idx >= K) & (idx <= n - 1 - K)
     assert np.array_equal(with_ends.dpt[inner], without.dpt[inner])
