@@ -185,3 +185,31 @@ def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
     r = estimate(frames, [100.0, 110.0, 120.0, 130.0], "default")
     assert r.depth_mm.shape == (6, 6)
     assert np.nanmedian(r.depth_sparse_mm) == pytest.approx(110.0, abs=10.0)
+
+
+def test_the_default_fits_the_peaks_of_a_surface_at_the_sweeps_end(monkeypatch):
+    # The steps scene's nearest plane lies a plane inside the first focus plane; with the
+    # point-sampled disk renderer its focus curve is flat over ±1.4 planes, so the first plane
+    # often wins by noise, where the symmetric wide fit has no support and stays on the plane.
+    # The sweep-end fit recovers those pixels' depth, measured and dense.
+    import modar.refine as mr
+
+    stack = simulate_stack(render_scene("steps", width=160, height=120, seed=1), n_planes=24, seed=3)
+    truth, dist = stack.ground_truth(), list(stack.distances_mm)
+    st = _state(stack, "default")
+    n = len(dist)
+    ends = (st.index == 0) | (st.index == n - 1)
+    assert ends.mean() > 0.05
+    err = {}
+    for name in ("with", "without"):
+        if name == "without":
+            monkeypatch.setattr(mr, "_fit_ends", lambda *a: None)
+        st.__dict__.pop("_refine_cache", None)
+        r = refine(st, "default")
+        for out in ("sparse", "dense"):
+            e = np.abs(plane_errors(r.depth(out), truth, dist))
+            err[name, out] = float(np.nanmean(e[ends]))
+            err[name, out, "all"] = float(np.nanmean(e))
+    for out in ("sparse", "dense"):
+        assert err["with", out] < 0.5 * err["without", out], (out, err)
+        assert err["with", out, "all"] < err["without", out, "all"], (out, err)
