@@ -610,7 +610,10 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     keep = drop >= np.partition(drop, drop.size // 2)[drop.size // 2]
     flat, logs = flat[keep], logs[:, keep]
     step = max(1, flat.size // _TEMPLATE_PIXELS)
-    x, T = end_template(logs[:, ::step], out.offset_planes.ravel()[flat[::step]])
+    try:
+        x, T = end_template(logs[:, ::step], out.offset_planes.ravel()[flat[::step]])
+    except ValueError:  # offsets so odd that no bin has samples enough: leave the ends alone
+        return
     # Samples oriented towards the middle of the sweep: j = −1 (beyond the end plane: absent
     # there, the one outer sample of a pixel one plane in) … K.
     js = np.arange(-1, K + 1)
@@ -627,6 +630,7 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
     tab_both = np.concatenate([tab_c * tab_c, tab_c, pen[coarse][:, None]], axis=1)  # M×(2J+1)
     tab_t = np.ascontiguousarray(tab.T)  # J×(S·G)
     Dext = np.concatenate([[2 * D[0] - D[1]], D, [2 * D[-1] - D[-2]]])
+    dpt_floor = 0.5 * float(D.min())  # 0 when a plane is at infinity: that plane's own depth
     # The windowed responses change little from one pixel to the next (the window is several
     # pixels wide, the measure aggregated on a coarser grid): a target pixel whose 2×2 block's
     # first pixel (even row, even column) is a target with the same winner takes that pixel's
@@ -684,7 +688,9 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
             best = np.where(better, cand, best)
             best_cost = np.where(better, c, best_cost)
         pc = i0 + sgn * shifts[best % G]
-        dpt = np.interp(pc, np.arange(-1, n + 1, dtype=np.float64), Dext).astype(np.float32)
+        dpt = np.interp(pc, np.arange(-1, n + 1, dtype=np.float64), Dext)
+        # Half a spacing beyond a plane near infinity would cross 0 dpt: stop half-way there.
+        dpt = np.maximum(dpt, dpt_floor).astype(np.float32)
         yy, xx = np.unravel_index(tf, idx.shape)
         out.dpt[yy, xx] = dpt
         out.depth_mm[yy, xx] = _to_mm(dpt)

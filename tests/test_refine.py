@@ -153,6 +153,21 @@ def test_sweep_ends_are_fitted_against_the_sweeps_own_curve(rng, monkeypatch, sh
     assert np.isfinite(pc(with_ends)[inner]).all()
 
 
+def test_sweep_end_fit_never_crosses_infinity(rng):
+    # The last plane at 10 m, half a spacing (0.125 dpt) beyond it would be past infinity: the
+    # far pixels stay finite, at most half-way from that plane to infinity.
+    n, h, w = 8, 60, 60
+    dpt = 0.1 + 0.25 * np.arange(n)[::-1]
+    peak = rng.uniform(-0.7, n - 1 + 0.7, (h, w))
+    k = np.arange(n)[:, None, None]
+    st = _state_of_curves((100 * np.exp(-((k - peak) ** 2) / (2 * 1.2**2))).astype(np.float32), dpt, 2)
+    fit = fit_peak(st, interpolation="hybrid")
+    last = st.index == n - 1
+    assert last.sum() > 100
+    assert np.isfinite(fit.depth_mm).all() and float(fit.dpt[last].min()) >= 0.05 - 1e-6
+    assert float(fit.dpt[last].min()) < 0.1  # it does move beyond the plane, just not past infinity
+
+
 def test_sweep_end_fit_needs_interior_pixels_to_learn_from():
     # One pixel at an end plane and nothing to learn the curve from: the fit stays on the plane.
     dpt = 3.0 - 0.1 * np.arange(10)
