@@ -694,7 +694,9 @@ def _fit_ends(state: FocusState, D: np.ndarray, idx: np.ndarray, out: PeakFit) -
         yy, xx = np.unravel_index(tf, idx.shape)
         out.dpt[yy, xx] = dpt
         out.depth_mm[yy, xx] = _to_mm(dpt)
-        out.offset_planes[yy, xx] = (pc - i0).astype(np.float32)
+        # As fit_peak's: from the winner towards the far planes, in local spacings.
+        sp = out.spacing_dpt[yy, xx]
+        out.offset_planes[yy, xx] = np.where(sp > 0, (D[i0] - dpt) / np.maximum(sp, _TINY), 0.0).astype(np.float32)
         out.interpolated[yy, xx] = True
     for py, px, f in follows:
         hh, ww = f.shape
