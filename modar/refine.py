@@ -296,12 +296,7 @@ def _wide_offsets_band(state: FocusState | _Rows, D: np.ndarray, idx: np.ndarray
     sp_tab = np.maximum(np.abs(Dext[2:] - Dext[:-2]) * 0.5, 1e-12)
     samples = []
     for j in range(-K, K + 1):
-        if j == 0:
-            f = f0
-        elif abs(j) == 1:
-            f = (state.prev if j < 0 else state.next).astype(np.float32)
-        else:
-            f = (state.more_prev if j < 0 else state.more_next)[abs(j) - 2].astype(np.float32)
+        f = f0 if j == 0 else _sample(state, j).astype(np.float32)
         x_tab = ((D - D[np.clip(np.arange(n) + j, 0, n - 1)]) / sp_tab).astype(np.float32)
         present = abs(j) <= reach
         samples.append((x_tab[idx], f, present))
@@ -506,7 +501,7 @@ def _fit_wide(state: FocusState, D: np.ndarray, idx: np.ndarray, x0: np.ndarray,
     return out
 
 
-def _sample(state: FocusState, j: int) -> np.ndarray:
+def _sample(state: FocusState | _Rows, j: int) -> np.ndarray:
     """The kept response ``j`` planes from the winner (−K…K)."""
     if j == 0:
         return state.best
