@@ -43,8 +43,8 @@ from .depth import DepthResult, FocusAccumulator, FocusState, finalize
 from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers
 from .focus import WINDOWS, FocusMeasure, check_window
 from .measures import MEASURES, make_measure
-from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, plane_diopters, reliability_db, shoulder,
-                     shoulder_reference, uncertainty_mm)
+from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, noise_response, noise_scale, noise_sigma, plane_diopters,
+                     reliability_db, shoulder, shoulder_reference, uncertainty_mm)
 
 __all__ = ["DepthMethod", "RefinedDepth", "METHODS", "DEFAULT_METHOD", "get_method", "accumulator", "refine", "estimate",
            "estimate_stack", "add_method_arguments", "method_from_args", "resolve_neighbours", "dof_half_width_dpt_of",
@@ -92,6 +92,16 @@ class DepthMethod:
         fraction of the peak above it) is below this fraction of the sweep's typical one
         (:func:`~modar.refine.shoulder_reference`) are unreliable too — a noise spike on a flat
         curve, where the texture is too faint to measure (0 = off).
+    noise_factor : float
+        With the "floor" reliability: ``min_reliability_db`` holds in full for curves whose floor
+        (their mean away from the peak) is within this factor of the measure's response to the
+        sensor noise alone (estimated from the composite: :func:`~modar.refine.noise_sigma`,
+        :func:`~modar.refine.noise_response`), and falls as ``factor·noise/floor`` above it, to a
+        quarter at most (:func:`~modar.refine.noise_scale`; ``confidence_db`` scales alike). The
+        threshold is there to stand above the noise's random peaks; a texture far above the noise
+        has a smooth curve even when it is broad (its contrast in coarse detail, its response
+        falling slowly with defocus), so a small peak-to-floor ratio does not make it unreliable
+        (0 = the threshold in full everywhere).
     min_response, min_fraction : float
         The thesis' response floor (gray levels) and relative floor (see :func:`modar.depth.finalize`).
     despeckle_px : int
@@ -138,6 +148,7 @@ class DepthMethod:
     reliability: str = "floor"
     min_reliability_db: float = 1.5
     min_shoulder: float = 0.75
+    noise_factor: float = 2.0
     min_response: float = 0.0
     min_fraction: float = 0.0
     despeckle_px: int = 0
@@ -164,7 +175,7 @@ class DepthMethod:
         if self.densify not in FILLS:
             raise ValueError(f"densify must be one of {', '.join(FILLS)}, got {self.densify!r}")
         for name in ("min_reliability_db", "min_response", "min_fraction", "despeckle_planes", "median_planes", "blend_power",
-                     "confidence_db", "fine_planes", "min_shoulder"):
+                     "confidence_db", "fine_planes", "min_shoulder", "noise_factor"):
             v = getattr(self, name)
             if not np.isfinite(v) or (name != "min_reliability_db" and v < 0):
                 raise ValueError(f"{name} must be a finite number" + ("" if name == "min_reliability_db" else " ≥ 0") + f", got {v!r}")
@@ -481,12 +492,25 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     # names that choice in every cache entry derived from the fit.
     steps = (m.fine_planes > 0 and m.window != "none" and m.interpolation != "none"
              and state.fine_index is not None and state.fine_best is not None)
-    ikey: Any = (m.interpolation, "fine-steps", m.window_px, m.reliability, float(m.min_reliability_db)) if steps else m.interpolation
+    ikey: Any = ((m.interpolation, "fine-steps", m.window_px, m.reliability, float(m.min_reliability_db), float(m.noise_factor))
+                 if steps else m.interpolation)
     fit = cached(("fit", m.interpolation), lambda: fit_peak(state, interpolation=m.interpolation))
     rel = cached(("rel", m.reliability), lambda: reliability_db(state, kind=m.reliability))
+    # The threshold's share each pixel needs (1 = all of it): less where the curve's floor stands
+    # far above what the sensor noise alone makes the measure answer (see noise_scale).
+    rel_scale: Any = None
+    if m.noise_factor > 0 and m.reliability == "floor" and m.min_reliability_db > 0 and state.sum is not None:
+        image = state.composite if state.composite is not None else state.blended
+        if image is not None:
+            def scale() -> np.ndarray:
+                n_resp = noise_response(m.make_measure(), noise_sigma(image))
+                return noise_scale(state, n_resp, m.noise_factor)
+
+            rel_scale = cached(("rel-scale", m.noise_factor, m.streaming_key()), scale)
+    thr: Any = np.float32(m.min_reliability_db) if rel_scale is None else np.float32(m.min_reliability_db) * rel_scale
     if steps:
         def fine_steps() -> PeakFit:
-            trusted = None if m.reliability == "none" else (rel >= np.float32(m.min_reliability_db)) & np.isfinite(fit.dpt)
+            trusted = None if m.reliability == "none" else (rel >= thr) & np.isfinite(fit.dpt)
             return _fine_at_steps(fit, state, planes_dpt, m.window_px, trusted)
 
         fit = cached(("fit", ikey), fine_steps)
@@ -500,7 +524,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
     def reliable() -> np.ndarray | None:
         if m.reliability == "none":
             return finite
-        above = rel >= np.float32(m.min_reliability_db)
+        above = rel >= thr
         if m.min_shoulder > 0 and state.sum is not None:
             sh = cached(("shoulder",), lambda: shoulder(state))
             ref = cached(("shoulder-ref", m.reliability), lambda: shoulder_reference(sh, rel))
@@ -508,7 +532,7 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
                 above &= sh >= np.float32(m.min_shoulder * ref)
         return above if finite is None else above & finite
 
-    okey = ("rel_ok", ikey, m.reliability, float(m.min_reliability_db), float(m.min_shoulder))
+    okey = ("rel_ok", ikey, m.reliability, float(m.min_reliability_db), float(m.min_shoulder), float(m.noise_factor))
     rel_ok = cached(okey, reliable)
     t2 = time.perf_counter()
 
@@ -558,10 +582,14 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
                 fill_cache["guide"] = g
         if m.confidence_db > 0 and m.reliability != "none":
             def soft_weight() -> np.ndarray:
-                r = np.clip((rel - np.float32(m.min_reliability_db)) / np.float32(m.confidence_db), 0.0, 1.0)
+                # From the pixel's own threshold, over the same share of confidence_db.
+                if rel_scale is None:
+                    r = np.clip((rel - thr) / np.float32(m.confidence_db), 0.0, 1.0)
+                else:
+                    r = np.clip((rel - thr) / (np.float32(m.confidence_db) * rel_scale), 0.0, 1.0)
                 return np.maximum(r, np.float32(0.02)).astype(np.float32)
 
-            ramp = cached(("ramp", m.reliability, m.min_reliability_db, m.confidence_db), soft_weight)
+            ramp = cached(("ramp", m.reliability, m.min_reliability_db, m.confidence_db, m.noise_factor), soft_weight)
             conf = np.where(valid, ramp, np.float32(0.0))
         else:
             conf = valid.astype(np.float32)
@@ -712,6 +740,9 @@ def add_method_arguments(parser: Any) -> None:
     g.add_argument("--min-shoulder", type=float,
                    help="reject noise spikes: the winner's neighbours must stand this fraction of the sweep's typical "
                         "height on the peak (0 = off)")
+    g.add_argument("--noise-factor", type=float,
+                   help="the reliability threshold holds in full for focus curves whose floor is within this factor of "
+                        "the sensor noise's response, less above it (0 = everywhere in full)")
     g.add_argument("--densify", choices=list(FILLS), help="filling of unreliable pixels")
     g.add_argument("--register", dest="registration", choices=list(REGISTRATIONS), help="frame registration")
     g.add_argument("--blend-power", type=float, help="composite blending power (0 = the winners' pixels)")
@@ -728,7 +759,7 @@ def method_from_args(args: Any) -> DepthMethod:
     changes: dict[str, Any] = {}
     for arg, fld in (("measure", "measure"), ("window", "window"), ("window_px", "window_px"), ("neighbours", "neighbours"),
                      ("interpolation", "interpolation"), ("reliability", "reliability"), ("min_reliability", "min_reliability_db"),
-                     ("min_shoulder", "min_shoulder"), ("densify", "densify"), ("registration", "registration"), ("blend_power", "blend_power"),
+                     ("min_shoulder", "min_shoulder"), ("noise_factor", "noise_factor"), ("densify", "densify"), ("registration", "registration"), ("blend_power", "blend_power"),
                      ("sigma", "sigma"), ("min_response", "min_response"), ("min_fraction", "min_fraction")):
         v = getattr(args, arg, None)
         if v is not None:

@@ -36,7 +36,11 @@ Reliability
     (``contrast`` close behind); ``second`` and ``neighbour`` are weak. Broad focus curves (planes
     much denser than the depth of field) have a small peak-to-floor ratio however good they
     are, and so does a noise spike on the flat curve of a too-faint texture; :func:`shoulder`
-    (how high the winner's neighbours stand on its peak) tells those two apart.
+    (how high the winner's neighbours stand on its peak) tells those two apart. So does the
+    curve's floor against the sensor noise's own response (:func:`noise_sigma`,
+    :func:`noise_response`): a threshold has to stand above the noise's random peaks only where
+    the noise is a good part of the response, and :func:`noise_scale` says by how much less
+    each pixel needs (``DepthMethod.noise_factor``).
 
 Uncertainty
     One standard deviation of the peak position, propagated from the fit: with ``y = ln f``, a
@@ -54,6 +58,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from .depth import FocusState
@@ -69,6 +74,9 @@ __all__ = [
     "reliability_db",
     "shoulder",
     "shoulder_reference",
+    "noise_sigma",
+    "noise_response",
+    "noise_scale",
     "uncertainty_mm",
     "end_template",
 ]
@@ -766,6 +774,67 @@ def shoulder_reference(sh: np.ndarray, rel_db: np.ndarray) -> float:
     r = rel_db[fin]
     top = r >= np.percentile(r, 90)
     return float(np.median(sh[fin][top]))
+
+
+#: Smallest sensor-noise estimate (gray levels): the quantisation noise of 8-bit frames (1/√12),
+#: so noise-free renders do not make every curve look far above the noise.
+MIN_NOISE_SIGMA = 0.3
+#: Smallest factor :func:`noise_scale` lowers the reliability threshold by.
+MIN_NOISE_SCALE = 0.25
+
+
+def noise_sigma(image: np.ndarray) -> float:
+    """The sensor noise of an image, gray levels (one sigma): Immerkær's (1996) estimator — the
+    image convolved with the difference of two 3×3 Laplacians, which cancels any locally linear
+    signal, so what is left is mostly noise (6σ for white noise) — with the median of its
+    absolute value (robust to the texture edges that leak through; ×1/0.6745 for a Gaussian).
+
+    On a textured image the estimate is high (texture leaks through), which only makes
+    :func:`noise_scale` more cautious. At least :data:`MIN_NOISE_SIGMA`.
+    """
+    from .focus import to_gray
+
+    g = to_gray(np.asarray(image))
+    if g.ndim != 2 or min(g.shape) < 3:
+        raise ValueError(f"noise_sigma needs an image of at least 3×3 pixels, got shape {np.asarray(image).shape}")
+    kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+    r = cv2.filter2D(g.astype(np.float32, copy=False), -1, kernel, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    # On a regular subsample of ~64k pixels, as shoulder_reference: a median does not need them all.
+    k = max(1, int(math.sqrt(r.size / 65536.0)))
+    sigma = float(np.median(np.abs(r[::k, ::k]))) / (0.6745 * 6.0)
+    return max(sigma, MIN_NOISE_SIGMA)
+
+
+def noise_response(measure: Callable[[np.ndarray], np.ndarray], sigma: float, *, size: int = 128) -> float:
+    """What ``measure`` answers to white Gaussian noise of ``sigma`` gray levels on a mid-gray
+    uint8 frame (the median over the frame's interior, away from the window's border) — the
+    response a textureless pixel has in every frame. Deterministic (a fixed seed)."""
+    if not np.isfinite(sigma) or sigma < 0:
+        raise ValueError(f"sigma must be a finite number ≥ 0, got {sigma!r}")
+    rng = np.random.default_rng(12345)
+    frame = np.clip(np.rint(128.0 + sigma * rng.standard_normal((size, size))), 0, 255).astype(np.uint8)
+    resp = np.asarray(measure(frame), dtype=np.float32)
+    m = size // 4
+    return float(np.median(resp[m:-m, m:-m]))
+
+
+def noise_scale(state: FocusState, noise_resp: float, factor: float) -> np.ndarray:
+    """How much of the "floor" reliability threshold each pixel needs: ``min(1, factor·N/floor)``
+    with ``N`` the measure's response to the sensor noise alone (:func:`noise_response`) and
+    ``floor`` the curve's mean away from its peak; at least :data:`MIN_NOISE_SCALE`.
+
+    The threshold is there for the noise: on a curve of noise alone the peak-to-floor ratio is the
+    largest of the frames' random excursions, and it takes ~1.5 dB to be above them. Where the
+    texture's own response is far above the noise's, the frames' excursions are smaller in
+    proportion (the noise enters the measure through its cross term with the texture's gradient):
+    the curve is smooth even when it is broad — a texture whose contrast lies in coarse detail,
+    whose response falls slowly with defocus — and a low peak-to-floor ratio is no sign of an
+    unreliable peak there.
+    """
+    fl = _floor(state)
+    s = np.float32(factor * max(noise_resp, 0.0)) / np.maximum(fl, _TINY)
+    np.clip(s, MIN_NOISE_SCALE, 1.0, out=s)
+    return s.astype(np.float32, copy=False)
 
 
 def reliability_db(state: FocusState, *, kind: str = "floor") -> np.ndarray:

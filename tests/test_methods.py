@@ -174,6 +174,36 @@ def test_the_shoulder_test_rejects_noise_spikes_where_the_texture_fades():
     assert on.valid[left].mean() > 0.97 * off.valid[left].mean()
 
 
+def test_broad_focus_curves_of_strong_texture_pass_the_noise_scaled_threshold(rng):
+    """Coarse texture on the left, whose response falls slowly with defocus (a broad curve: its
+    peak-to-floor ratio is below the noise's), flat gray on the right; sensor noise on both. The
+    full 1.5 dB threshold rejects the texture; scaled by how far each curve's floor stands above
+    the noise's response it keeps it (at the right depth), and still rejects the flat half."""
+    import cv2
+
+    from modar.methods import estimate
+
+    h, w, n, c = 96, 160, 15, 7
+    base = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 4.0)
+    base *= 40.0 / base.std()
+    frames = []
+    for i in range(n):
+        img = 128.0 + cv2.GaussianBlur(base, (0, 0), 0.3 + 0.2 * abs(i - c))
+        img[:, w // 2:] = 128.0
+        img += rng.standard_normal((h, w)) * 1.5
+        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    dist = [300.0 + 20.0 * i for i in range(n)]
+    left, right = np.s_[8:-8, 8:w // 2 - 8], np.s_[8:-8, w // 2 + 8:-8]
+    full = estimate(frames, dist, METHODS["default"].replace(noise_factor=0.0))
+    scaled = estimate(frames, dist, "default")
+    assert np.median(full.reliability_db[left]) < np.median(full.reliability_db[right])  # the noise peaks higher
+    assert np.isfinite(full.depth_sparse_mm[left]).mean() < 0.1
+    assert np.isfinite(scaled.depth_sparse_mm[left]).mean() > 0.9
+    assert abs(np.nanmedian(scaled.depth_sparse_mm[left]) - dist[c]) < 0.3 * 20.0
+    assert np.isfinite(scaled.depth_sparse_mm[right]).mean() < 0.05
+    assert np.isfinite(full.depth_sparse_mm[right]).mean() < 0.05
+
+
 def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
     """Below 8 px Tenengrad does not decimate and leaves no fine response: no fine check, no error."""
     from modar.methods import estimate

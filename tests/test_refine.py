@@ -7,7 +7,8 @@ import pytest
 from modar.depth import FocusAccumulator, FocusState
 from modar.focus import LoG, to_gray
 from modar.measures import make_measure
-from modar.refine import fit_peak, plane_diopters, reliability_db, uncertainty_mm
+from modar.refine import (MIN_NOISE_SCALE, fit_peak, noise_response, noise_scale, noise_sigma, plane_diopters, reliability_db,
+                          uncertainty_mm)
 
 
 def _state(curve, dpt, *, K=1):
@@ -193,6 +194,34 @@ def test_reliability_rejects_a_flat_region_and_accepts_texture(rng):
     assert (r[8:-8, 8: w // 2 - 8] < 3.0).mean() > 0.95  # the default threshold rejects the flat half
     assert (r[8:-8, w // 2 + 8:-8] >= 3.0).mean() > 0.95
     assert np.isinf(reliability_db(st, kind="none")).all()
+
+
+@pytest.mark.parametrize("sigma", [1.0, 2.5, 6.0])
+def test_noise_sigma_sees_the_noise_under_smooth_content(rng, sigma):
+    h, w = 120, 160
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    smooth = 60.0 + 0.5 * xx + 0.3 * yy + 20.0 * np.sin(xx / 25.0)  # locally ~linear: cancelled
+    img = np.clip(np.rint(smooth + rng.normal(0, sigma, (h, w))), 0, 255).astype(np.uint8)
+    assert noise_sigma(img) == pytest.approx(np.hypot(sigma, 1 / np.sqrt(12)), rel=0.15)
+    rgb = np.repeat(img[:, :, None], 3, axis=2)
+    assert noise_sigma(rgb) == pytest.approx(noise_sigma(img), rel=0.02)
+    # Noise-free content is floored at the quantisation noise.
+    assert noise_sigma(np.clip(np.rint(smooth), 0, 255).astype(np.uint8)) >= 0.3
+    with pytest.raises(ValueError, match="3×3"):
+        noise_sigma(np.zeros((2, 5), np.uint8))
+
+
+def test_noise_response_scales_with_the_noise_and_sets_the_threshold_share():
+    m = make_measure("tenengrad", 0.0, window="gauss", window_px=15)
+    r1, r4 = noise_response(m, 1.0), noise_response(m, 4.0)
+    assert r1 > 0 and r4 == pytest.approx(4.0 * r1, rel=0.15)  # an amplitude measure: linear in sigma
+    assert noise_response(m, 2.0) == noise_response(m, 2.0)  # deterministic
+    with pytest.raises(ValueError, match="sigma"):
+        noise_response(m, float("nan"))
+    # Floors at, 4× and 100× the noise's response: the full threshold, half of it, the smallest share.
+    curve = lambda fl: [fl, fl, fl, fl, 2 * fl, fl, fl, fl]  # noqa: E731
+    shares = [float(noise_scale(_state(curve(f * r1), np.linspace(5, 3, 8)), r1, 2.0)[0, 0]) for f in (1.0, 4.0, 100.0)]
+    assert shares[0] == 1.0 and shares[1] == pytest.approx(0.5, rel=0.02) and shares[2] == MIN_NOISE_SCALE
 
 
 def test_reliability_needs_the_running_statistics(rng):
