@@ -66,6 +66,8 @@ __all__ = [
     "pushpull_fill",
     "affine_trend",
     "fill",
+    "step_zones",
+    "sharpen_steps",
 ]
 
 FILLS = ("none", "fgs", "guided", "pushpull")
@@ -753,4 +755,196 @@ def fill_checked(
             out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
     if trend is not None:
         out += trend
+    return out
+
+
+# --------------------------------------------------------------------------- depth steps
+
+
+#: :func:`sharpen_steps` leaves the pixels within this fraction of the step from the nearer of
+#: the window's extremes (measured: 0.05 / 0.1 of the step cost nothing in accuracy and halve
+#: the work at 1456×1088).
+STEP_KEEP = 0.1
+
+
+def step_zones(values: np.ndarray, *, radius_px: int, min_step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a depth step lies within ``radius_px`` (a (2r+1)² box) of a pixel: the box's
+    largest and smallest values differ by more than ``min_step`` (units of ``values``). Returns
+    ``(zone, hi, lo)``, the mask and the box's extremes (float32 H×W)."""
+    v = np.asarray(values, np.float32)
+    k = np.ones((2 * int(radius_px) + 1,) * 2, np.uint8)
+    hi, lo = cv2.dilate(v, k), cv2.erode(v, k)
+    return cv2.subtract(hi, lo) > np.float32(min_step), hi, lo
+
+
+def _colour_weighted_median(v: np.ndarray, img: np.ndarray, ys: np.ndarray, xs: np.ndarray, mid: np.ndarray, *,
+                            radius: int, stride: int, sigma_color: float, majority: float,
+                            iterations: int = 5, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """The colour-weighted median of ``v`` over a (2·radius+1)² window (every ``stride``-th
+    pixel) at the pixels ``(ys, xs)``, where the samples on one side of ``mid`` carry at least
+    ``majority`` of the weight. Returns ``(median, decided)``; undecided pixels get NaN.
+
+    Weights ``exp(−|ΔI|²/2σ²)`` from the colour difference to the centre pixel (``img`` H×W×C
+    float32). With the decided side holding more than half of the weight, the weighted median
+    lies between ``mid`` and that side's extreme: found by bisection on the value (``iterations``
+    halvings of that interval), without sorting.
+    """
+    r = int(radius)
+    vp = cv2.copyMakeBorder(v, r, r, r, r, cv2.BORDER_REPLICATE)
+    ip = cv2.copyMakeBorder(img, r, r, r, r, cv2.BORDER_REPLICATE)
+    if ip.ndim == 2:
+        ip = ip[:, :, None]
+    wp = vp.shape[1]
+    vflat = vp.ravel()
+    # The channels packed into one int32 per pixel: one gather instead of one per channel.
+    nch = ip.shape[2]
+    packed = np.zeros(ip.shape[:2], np.int32)
+    for c in range(nch):
+        packed |= ip[:, :, c].astype(np.int32) << (8 * c)
+    pflat = packed.ravel()
+    steps = np.arange(-r, r + 1, int(stride))
+    offs = (steps[:, None] * wp + steps[None, :]).ravel()
+    inv2s2 = np.float32(-0.5 / (sigma_color * sigma_color))
+    out = np.full(ys.size, np.nan, np.float32)
+    decided = np.zeros(ys.size, bool)
+    for s in range(0, ys.size, chunk):
+        base = (ys[s:s + chunk] + r) * wp + (xs[s:s + chunk] + r)
+        idx = base[:, None] + offs[None, :]
+        vals = vflat[idx]  # n × m
+        got = pflat[idx]
+        own = pflat[base][:, None]
+        d2 = np.zeros(idx.shape, np.int32)
+        for c in range(nch):
+            diff = (got >> (8 * c)) & 255
+            diff -= (own >> (8 * c)) & 255
+            diff *= diff
+            d2 += diff
+        w = d2.astype(np.float32)
+        w *= inv2s2
+        np.exp(w, out=w)
+        m = mid[s:s + chunk, None]
+        total = w.sum(1)
+        upper = np.einsum("ij,ij->i", w, (vals > m).astype(np.float32)) / total
+        up, down = upper >= majority, upper <= 1.0 - majority
+        ok = up | down
+        if not ok.any():
+            continue
+        vals, w, total, m, up = vals[ok], w[ok], total[ok], m[ok, 0], up[ok]
+        # Bisection for the smallest t with Σ w·[v ≤ t] ≥ total/2, inside the decided side.
+        a = np.where(up, m, vals.min(1))
+        b = np.where(up, vals.max(1), m)
+        half = np.float32(0.5) * total
+        for _ in range(iterations):
+            t = np.float32(0.5) * (a + b)
+            below = np.einsum("ij,ij->i", w, (vals <= t[:, None]).astype(np.float32))
+            enough = below >= half
+            b = np.where(enough, t, b)
+            a = np.where(enough, a, t)
+        sel = np.flatnonzero(ok) + s
+        out[sel] = np.float32(0.5) * (a + b)
+        decided[sel] = True
+    return out, decided
+
+
+def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zone_px: int = 7, radius_px: int = 12,
+                  stride: int = 2, sigma_color: float = 8.0, majority: float = 2.0 / 3.0, downscale: int = 2,
+                  sigma_up: float = 6.0) -> np.ndarray:
+    """Move a dense depth map's steps to where the colours change.
+
+    A focus window that straddles a depth step sees the near side's sharp texture and reads the
+    near depth a few pixels into the far side (and a little of the far depth into the near side):
+    the step comes out as a ramp, a few pixels off. Near a step (:func:`step_zones`: the values
+    within ``zone_px`` span more than ``min_step``) each pixel takes the weighted median of the
+    values around it (``radius_px``, every ``stride``-th pixel), weighted by how alike their
+    colours are to its own (``sigma_color``, gray levels per channel) — the colour-weighted
+    median used against the "fattening" of stereo maps at occlusions — but only where the
+    colours say clearly which side it belongs to: the samples on one side of the step carry at
+    least ``majority`` of the weight. Where both sides look alike (a gray image, one paint on
+    both surfaces) the pixel keeps its value.
+
+    The median runs on a grid ``downscale`` times coarser (the image area-averaged; the window
+    scaled to match) and comes back by joint bilateral upsampling: each zone pixel's four
+    bilinear taps weighted by how alike the coarse pixels' colours are to its own (``sigma_up``).
+
+    Parameters
+    ----------
+    values : float32 H×W, finite (a dense map; MODAR uses diopters)
+    image : H×W×3 or H×W, the all-in-focus composite (uint8 / uint16 / float in [0, 1])
+    min_step : float
+        Step (units of ``values``) that makes a zone.
+
+    Returns
+    -------
+    float32 H×W, a new array (``values`` where nothing changes).
+    """
+    v = np.asarray(values, np.float32)
+    if v.ndim != 2:
+        raise ValueError(f"values must be H×W, got shape {v.shape}")
+    img = np.asarray(image)
+    if img.shape[:2] != v.shape:
+        raise ValueError(f"image is {img.shape[:2]}, values are {v.shape}")
+    if not 0.5 < majority <= 1.0:
+        raise ValueError(f"majority must be in (0.5, 1], got {majority!r}")
+    for name, x in (("min_step", min_step), ("sigma_color", sigma_color), ("sigma_up", sigma_up)):
+        if not np.isfinite(x) or x <= 0:
+            raise ValueError(f"{name} must be a finite number > 0, got {x!r}")
+    out = v.copy()
+    h, w = v.shape
+    f = max(1, min(int(downscale), min(h, w) // 8))
+    size = (-(-w // f), -(-h // f))
+    vs = v if f == 1 else cv2.resize(v, size, interpolation=cv2.INTER_AREA)
+    zs, his, los = step_zones(vs, radius_px=max(1, zone_px // f), min_step=min_step)
+    # A pixel already at one side's extreme is left as it is (the step's two levels): ~½ the work.
+    tol = np.float32(STEP_KEEP * min_step)
+    zs &= (cv2.absdiff(vs, his) > tol) & (cv2.absdiff(vs, los) > tol)
+    sy, sx = np.nonzero(zs)
+    if sy.size == 0:
+        return out
+    if img.dtype == np.uint8:
+        colour = img
+    else:  # 8-bit gray levels, as sigma_color
+        scale = 1.0 / 257.0 if img.dtype == np.uint16 else (255.0 if img.dtype.kind == "f" else 1.0)
+        colour = np.clip(np.rint(np.multiply(img, np.float32(scale), dtype=np.float32)), 0, 255).astype(np.uint8)
+    cs = colour if f == 1 else cv2.resize(colour, size, interpolation=cv2.INTER_AREA)
+    if cs.ndim == 2:
+        cs = cs[:, :, None]
+    med, ok = _colour_weighted_median(vs, cs, sy, sx, np.float32(0.5) * (his[sy, sx] + los[sy, sx]),
+                                      radius=max(1, radius_px // f), stride=max(1, stride // f), sigma_color=sigma_color,
+                                      majority=majority)
+    if f == 1 or not ok.any():
+        out[sy[ok], sx[ok]] = med[ok]
+        return out
+    coarse = vs.copy()
+    coarse[sy[ok], sx[ok]] = med[ok]
+    # Full-resolution pixels keep their own values but next to a coarse pixel that moved.
+    moved = ok & (np.abs(med - vs[sy, sx]) > np.float32(min_step / 16.0))
+    if not moved.any():
+        return out
+    changed = np.zeros(zs.shape, np.uint8)
+    changed[sy[moved], sx[moved]] = 1
+    # Joint bilateral upsampling at the zone pixels next to a changed coarse pixel.
+    near = cv2.dilate(changed, np.ones((3, 3), np.uint8))
+    ys, xs = np.nonzero(cv2.resize(near, (w, h), interpolation=cv2.INTER_NEAREST))
+    if ys.size == 0:
+        return out
+    fy = (ys + np.float32(0.5)) / np.float32(f) - np.float32(0.5)
+    fx = (xs + np.float32(0.5)) / np.float32(f) - np.float32(0.5)
+    y0, x0 = np.floor(fy).astype(np.intp), np.floor(fx).astype(np.intp)
+    ty, tx = fy - y0, fx - x0
+    full = colour[ys, xs].reshape(ys.size, -1).astype(np.float32)
+    cs = cs.astype(np.float32)
+    inv2s2 = np.float32(-0.5 / (sigma_up * sigma_up))
+    num = np.zeros(ys.size, np.float32)
+    den = np.zeros(ys.size, np.float32)
+    for dy in (0, 1):
+        yy = np.clip(y0 + dy, 0, size[1] - 1)
+        wy = ty if dy else np.float32(1.0) - ty
+        for dx in (0, 1):
+            xx = np.clip(x0 + dx, 0, size[0] - 1)
+            wx = tx if dx else np.float32(1.0) - tx
+            diff = cs[yy, xx] - full
+            wt = wy * wx * np.exp(np.einsum("ij,ij->i", diff, diff) * inv2s2) + np.float32(1e-12)
+            num += wt * coarse[yy, xx]
+            den += wt
+    out[ys, xs] = num / den
     return out

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from .depth import DepthResult, FocusAccumulator, FocusState, finalize
-from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers
+from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers, sharpen_steps
 from .focus import WINDOWS, FocusMeasure, check_window
 from .measures import MEASURES, make_measure
 from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, noise_response, noise_scale, noise_sigma, plane_diopters,
@@ -133,6 +133,12 @@ class DepthMethod:
         Near larger steps (more than :data:`FINE_STEP_PLANES` within one window) the fine
         window's own 3-point peak also replaces the window's: a window straddling a step mixes
         two focus peaks and its fit is pulled towards the other side.
+    sharpen_planes : float
+        > 0 (with densification): where the dense map steps by more than this many plane
+        spacings, move the step to where the composite's colours change
+        (:func:`modar.densify.sharpen_steps`: a colour-weighted median, only where the colours
+        clearly favour one side). Even the fine window reads the near side's depth a few pixels
+        into the far side of an occlusion (its sharp texture is within reach); 0 = off.
     """
 
     name: str = "custom"
@@ -159,6 +165,7 @@ class DepthMethod:
                                                                  "sigma_data": 0.5})
     confidence_db: float = 3.0
     fine_planes: float = 1.5
+    sharpen_planes: float = 4.0
 
     def __post_init__(self) -> None:
         if self.measure not in MEASURES:
@@ -175,7 +182,7 @@ class DepthMethod:
         if self.densify not in FILLS:
             raise ValueError(f"densify must be one of {', '.join(FILLS)}, got {self.densify!r}")
         for name in ("min_reliability_db", "min_response", "min_fraction", "despeckle_planes", "median_planes", "blend_power",
-                     "confidence_db", "fine_planes", "min_shoulder", "noise_factor"):
+                     "confidence_db", "fine_planes", "min_shoulder", "noise_factor", "sharpen_planes"):
             v = getattr(self, name)
             if not np.isfinite(v) or (name != "min_reliability_db" and v < 0):
                 raise ValueError(f"{name} must be a finite number" + ("" if name == "min_reliability_db" else " ≥ 0") + f", got {v!r}")
@@ -617,6 +624,12 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             # In plane spacings in the method, in diopters for the fill.
             params["sigma_data"] = float(params["sigma_data"]) * float(np.median(np.abs(np.diff(planes_dpt))))
         d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, depth_edges=depth_edges, **params)
+        if m.sharpen_planes > 0:
+            colour = guide if guide is not None else (state.blended if state.blended is not None else state.composite)
+            if colour is not None:
+                spacing = float(np.median(np.abs(np.diff(planes_dpt)))) if planes_dpt.size > 1 else 0.0
+                if spacing > 0 and np.isfinite(d_dpt).all():
+                    d_dpt = sharpen_steps(d_dpt, colour, min_step=m.sharpen_planes * spacing)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
         half = 0.5 * (hi - lo) / max(1, planes_dpt.size - 1)
         np.clip(d_dpt, max(lo - half, 1e-6), hi + half, out=d_dpt)

@@ -188,3 +188,66 @@ def test_fill_at_half_resolution_keeps_measured_steps_sharp(rng):
     sharp = fill(noisy, conf, guide, sigma_data=0.5, **kw)
     band = (slice(None), slice(38, 44))
     assert np.abs(sharp - truth)[band].mean() < 0.5 * np.abs(plain - truth)[band].mean()
+
+
+def _two_surfaces(rng, *, colour: bool):
+    """A near surface (left, 3 dpt) before a far one (right, 2 dpt) meeting at x = 48, both with
+    busy texture; the measured depth ramps over the far side's first five pixels (the focus
+    window's bleeding). With ``colour`` the two differ in hue, else only their textures differ."""
+    h, w = 64, 96
+    xx = np.arange(w)
+    truth = np.where(xx < 48, 3.0, 2.0).astype(np.float32)[None, :].repeat(h, 0)
+    measured = truth.copy()
+    measured[:, 48:53] = np.linspace(2.85, 2.15, 5, dtype=np.float32)[None, :]
+    lum = rng.normal(0.0, 25.0, (h, w))
+    img = np.empty((h, w, 3), np.float32)
+    tint = np.where(xx < 48, 1.0, -1.0)[None, :] * (40.0 if colour else 0.0)
+    img[:, :, 0] = 128 + lum + tint
+    img[:, :, 1] = 128 + lum
+    img[:, :, 2] = 128 + lum - tint
+    return truth, measured, np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_sharpen_steps_moves_a_ramped_step_to_the_colour_edge(rng):
+    from modar.densify import sharpen_steps
+
+    truth, measured, img = _two_surfaces(rng, colour=True)
+    out = sharpen_steps(measured, img, min_step=0.4)
+    band = np.s_[:, 44:58]
+    before, after = np.abs(measured - truth)[band].mean(), np.abs(out - truth)[band].mean()
+    assert after < 0.3 * before
+    assert np.array_equal(out[:, :30], measured[:, :30]) and np.array_equal(out[:, 70:], measured[:, 70:])
+    # Same on the full-resolution path.
+    out1 = sharpen_steps(measured, img, min_step=0.4, downscale=1)
+    assert np.abs(out1 - truth)[band].mean() < 0.3 * before
+    # uint16 and float images are the same colours.
+    out16 = sharpen_steps(measured, img.astype(np.uint16) * 257, min_step=0.4)
+    outf = sharpen_steps(measured, img.astype(np.float32) / 255.0, min_step=0.4)
+    assert np.allclose(out16, out) and np.allclose(outf, out)
+
+
+def test_sharpen_steps_leaves_steps_the_colours_do_not_show(rng):
+    from modar.densify import sharpen_steps
+
+    truth, measured, img = _two_surfaces(rng, colour=False)
+    out = sharpen_steps(measured, img, min_step=0.4)
+    assert np.abs(out - truth).mean() <= 1.05 * np.abs(measured - truth).mean()
+    gray = img[:, :, 1]
+    assert np.abs(sharpen_steps(measured, gray, min_step=0.4) - truth).mean() <= 1.05 * np.abs(measured - truth).mean()
+    # No step larger than min_step: nothing to do.
+    smooth = np.linspace(2.0, 3.0, 96, dtype=np.float32)[None, :].repeat(64, 0)
+    assert np.array_equal(sharpen_steps(smooth, img, min_step=0.4), smooth)
+
+
+def test_sharpen_steps_checks_its_input(rng):
+    from modar.densify import sharpen_steps
+
+    v = np.zeros((16, 16), np.float32)
+    with pytest.raises(ValueError, match="image is"):
+        sharpen_steps(v, np.zeros((8, 16, 3), np.uint8), min_step=1.0)
+    with pytest.raises(ValueError, match="majority"):
+        sharpen_steps(v, np.zeros((16, 16, 3), np.uint8), min_step=1.0, majority=0.5)
+    with pytest.raises(ValueError, match="min_step"):
+        sharpen_steps(v, np.zeros((16, 16, 3), np.uint8), min_step=0.0)
+    with pytest.raises(ValueError, match="H×W"):
+        sharpen_steps(np.zeros((16, 16, 2), np.float32), np.zeros((16, 16, 3), np.uint8), min_step=1.0)

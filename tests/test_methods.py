@@ -204,6 +204,24 @@ def test_broad_focus_curves_of_strong_texture_pass_the_noise_scaled_threshold(rn
     assert np.isfinite(full.depth_sparse_mm[right]).mean() < 0.05
 
 
+def test_the_default_moves_occlusion_steps_to_the_colour_edges():
+    """A textured object before a textured background of another colour: the focus window
+    reads the object's depth a few pixels into the background (its sharp texture is within
+    reach); moving the steps to where the colours change takes ~40 % off the dense error there."""
+    from modar.bench import edge_band
+
+    stack = simulate_stack(render_scene("occlusion", width=192, height=144, seed=4), n_planes=16, seed=4)
+    truth, dist = stack.ground_truth(), list(stack.distances_mm)
+    band = edge_band(truth, dist)
+    err = {}
+    for name, planes in (("on", METHODS["default"].sharpen_planes), ("off", 0.0)):
+        r = estimate_stack(stack, METHODS["default"].replace(sharpen_planes=planes))
+        err[name] = float(np.nanmean(np.abs(plane_errors(r.depth("dense"), truth, dist))[band]))
+        err[name + " away"] = float(np.nanmean(np.abs(plane_errors(r.depth("dense"), truth, dist))[~band]))
+    assert err["on"] < 0.7 * err["off"]  # measured: 0.77 vs 1.33 plane spacings
+    assert err["on away"] <= err["off away"] + 1e-6
+
+
 def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
     """Below 8 px Tenengrad does not decimate and leaves no fine response: no fine check, no error."""
     from modar.methods import estimate
