@@ -46,6 +46,15 @@ with each measured pixel's taps weighted by their closeness to its own value (``
 joint bilateral upsampling) keeps the measured steps as sharp as at full resolution: textured /
 edges 0.1008 / 0.414 → 0.0998 / 0.397 on seeds 0–1, 0.1231 / 0.444 → 0.1222 / 0.426 on the
 held-out seed 2 (σ 0.3 … 0.75 plane spacings alike; 0.5 chosen), ~5 ms at 728×544.
+
+After the fill, :func:`sharpen_steps` moves the dense map's large steps (more than 4 plane
+spacings within 15 px) to where the composite's colours change: a colour-weighted median where
+the colours clearly favour one side. Seeds 0–1 / held-out seed 2, dense MAE in plane spacings:
+textured 0.0966 → 0.0861 / 0.1019 → 0.0915, edges 0.395 → 0.267 / 0.423 → 0.261; on gray
+composites (where only the textures differ) it still helps a little, 0.0966 → 0.0938 / 0.395 →
+0.372, where an ungated median would have made the edges worse (0.48). Window 12 px (the median
+on the half-resolution grid, every pixel there), colours σ 8 gray levels, 2:1 majority; ~50 ms
+at 1456×1088 where 6 % of the pixels are near a step, ~1 ms where there is none.
 """
 
 from __future__ import annotations
@@ -860,7 +869,8 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
     median used against the "fattening" of stereo maps at occlusions — but only where the
     colours say clearly which side it belongs to: the samples on one side of the step carry at
     least ``majority`` of the weight. Where both sides look alike (a gray image, one paint on
-    both surfaces) the pixel keeps its value.
+    both surfaces) the pixel keeps its value, and so does a pixel already at one of the window's
+    extremes (within :data:`STEP_KEEP` of the step).
 
     The median runs on a grid ``downscale`` times coarser (the image area-averaged; the window
     scaled to match) and comes back by joint bilateral upsampling: each zone pixel's four
