@@ -80,12 +80,14 @@ def test_method_validation_and_neighbours():
 def test_method_from_cli_arguments():
     ns = argparse.Namespace(method="default", measure="glv", window=None, window_px=None, neighbours=None,
                             interpolation="parabola", reliability=None, min_reliability=5.0, min_shoulder=0.0, densify="none",
-                            registration=None, blend_power=None, sigma=None, min_response=None, min_fraction=None)
+                            registration=None, blend_power=None, sigma=None, min_response=None, min_fraction=None, noise_factor=0.0)
     m = method_from_args(ns)
+    assert m.noise_factor == 0.0 and METHODS["default"].noise_factor > 0
     assert m.measure == "glv" and m.sigma is None and m.interpolation == "parabola" and m.min_reliability_db == 5.0
     assert m.min_shoulder == 0.0 and METHODS["default"].min_shoulder > 0
     assert m.densify == "none" and m.name == "default*"
     ns.method, ns.measure, ns.interpolation, ns.min_reliability, ns.min_shoulder, ns.densify = "thesis", None, None, None, None, None
+    ns.noise_factor = None
     assert method_from_args(ns) == METHODS["thesis"]
 
 
