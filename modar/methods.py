@@ -43,8 +43,8 @@ from .depth import DepthResult, FocusAccumulator, FocusState, finalize
 from .densify import FILLS, despeckle, fill_checked, guide_image, median_outliers, sharpen_steps
 from .focus import WINDOWS, FocusMeasure, check_window
 from .measures import MEASURES, make_measure
-from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, noise_response, noise_scale, noise_sigma, plane_diopters,
-                     reliability_db, shoulder, shoulder_reference, uncertainty_mm)
+from .refine import (INTERPOLATIONS, RELIABILITIES, PeakFit, fit_peak, near_clipped, noise_response, noise_scale, noise_sigma,
+                     plane_diopters, reliability_db, shoulder, shoulder_reference, uncertainty_mm)
 
 __all__ = ["DepthMethod", "RefinedDepth", "METHODS", "DEFAULT_METHOD", "get_method", "accumulator", "refine", "estimate",
            "estimate_stack", "add_method_arguments", "method_from_args", "resolve_neighbours", "dof_half_width_dpt_of",
@@ -511,7 +511,11 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
         if image is not None:
             def scale() -> np.ndarray:
                 n_resp = noise_response(m.make_measure(), noise_sigma(image))
-                return noise_scale(state, n_resp, m.noise_factor)
+                sc = noise_scale(state, n_resp, m.noise_factor)
+                # Within a window of a clipped pixel (a specular highlight) the response is the
+                # highlight's, not the texture's: the threshold in full there.
+                sc[near_clipped(image, m.window_px // 2 + 1)] = 1.0
+                return sc
 
             rel_scale = cached(("rel-scale", m.noise_factor, m.streaming_key()), scale)
     thr: Any = np.float32(m.min_reliability_db) if rel_scale is None else np.float32(m.min_reliability_db) * rel_scale

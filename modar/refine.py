@@ -77,6 +77,7 @@ __all__ = [
     "noise_sigma",
     "noise_response",
     "noise_scale",
+    "near_clipped",
     "uncertainty_mm",
     "end_template",
 ]
@@ -835,6 +836,20 @@ def noise_scale(state: FocusState, noise_resp: float, factor: float) -> np.ndarr
     s = np.float32(factor * max(noise_resp, 0.0)) / np.maximum(fl, _TINY)
     np.clip(s, MIN_NOISE_SCALE, 1.0, out=s)
     return s.astype(np.float32, copy=False)
+
+
+def near_clipped(image: np.ndarray, radius_px: int) -> np.ndarray:
+    """Pixels within ``radius_px`` (a square) of a clipped one: any channel at 98 % of its range
+    or more (250 of 255 in 8 bits; float images in [0, 1]). Bool H×W."""
+    img = np.asarray(image)
+    top = img.max(axis=2) if img.ndim == 3 else img
+    full = 255.0 if img.dtype == np.uint8 else (65535.0 if img.dtype == np.uint16 else 1.0)
+    limit = math.ceil(0.98 * full) if top.dtype.kind in "ui" else 0.98 * full
+    clipped = (top >= limit).view(np.uint8)
+    r = max(0, int(radius_px))
+    if r == 0 or not clipped.any():
+        return clipped.view(bool)
+    return cv2.dilate(clipped, np.ones((2 * r + 1, 2 * r + 1), np.uint8)).view(bool)
 
 
 def reliability_db(state: FocusState, *, kind: str = "floor") -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from modar.depth import FocusAccumulator, FocusState
 from modar.focus import LoG, to_gray
 from modar.measures import make_measure
-from modar.refine import (MIN_NOISE_SCALE, fit_peak, noise_response, noise_scale, noise_sigma, plane_diopters, reliability_db,
+from modar.refine import (MIN_NOISE_SCALE, fit_peak, near_clipped, noise_response, noise_scale, noise_sigma, plane_diopters, reliability_db,
                           uncertainty_mm)
 
 
@@ -292,3 +292,13 @@ def test_wide_fits_in_bands_of_rows_equal_the_whole_image(rng, monkeypatch, kind
         a, b = getattr(whole, f.name), getattr(banded, f.name)
         if isinstance(a, np.ndarray):
             assert np.array_equal(a, b, equal_nan=True), f.name
+
+
+def test_near_clipped_marks_a_window_around_saturated_pixels():
+    img = np.full((20, 30, 3), 120, np.uint8)
+    img[10, 15, 2] = 250
+    m = near_clipped(img, 3)
+    assert m[7:14, 12:19].all() and m.sum() == 49
+    assert not near_clipped(np.full((20, 30), 249, np.uint8), 3).any()
+    assert near_clipped(np.full((4, 4), 1.0, np.float32), 0).all()
+    assert near_clipped(np.full((4, 4), 65535, np.uint16), 1).all()
