@@ -770,6 +770,9 @@ def fill_checked(
 # --------------------------------------------------------------------------- depth steps
 
 
+#: Most window samples :func:`sharpen_steps` evaluates (zone pixels × window samples) before it
+#: moves to a coarser grid: ~60 ms on this machine.
+STEP_BUDGET = 3_000_000
 #: :func:`sharpen_steps` leaves the pixels within this fraction of the step from the nearer of
 #: the window's extremes (measured: 0.05 / 0.1 of the step cost nothing in accuracy and halve
 #: the work at 1456×1088).
@@ -875,6 +878,8 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
     The median runs on a grid ``downscale`` times coarser (the image area-averaged; the window
     scaled to match) and comes back by joint bilateral upsampling: each zone pixel's four
     bilinear taps weighted by how alike the coarse pixels' colours are to its own (``sigma_up``).
+    Where more than :data:`STEP_BUDGET` window samples would be needed (a map full of steps) the
+    grid is coarsened further, so the cost stays bounded.
 
     Parameters
     ----------
@@ -901,20 +906,30 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
     out = v.copy()
     h, w = v.shape
     f = max(1, min(int(downscale), min(h, w) // 8))
-    size = (-(-w // f), -(-h // f))
-    vs = v if f == 1 else cv2.resize(v, size, interpolation=cv2.INTER_AREA)
-    zs, his, los = step_zones(vs, radius_px=max(1, zone_px // f), min_step=min_step)
-    # A pixel already at one side's extreme is left as it is (the step's two levels): ~½ the work.
-    tol = np.float32(STEP_KEEP * min_step)
-    zs &= (cv2.absdiff(vs, his) > tol) & (cv2.absdiff(vs, los) > tol)
-    sy, sx = np.nonzero(zs)
+    while True:
+        size = (-(-w // f), -(-h // f))
+        vs = v if f == 1 else cv2.resize(v, size, interpolation=cv2.INTER_AREA)
+        zs, his, los = step_zones(vs, radius_px=max(1, zone_px // f), min_step=min_step)
+        # A pixel already at one side's extreme is left as it is (the step's two levels): ~½ the work.
+        tol = np.float32(STEP_KEEP * min_step)
+        zs &= (cv2.absdiff(vs, his) > tol) & (cv2.absdiff(vs, los) > tol)
+        sy, sx = np.nonzero(zs)
+        samples = sy.size * (2 * (max(1, radius_px // f) // max(1, stride // f)) + 1) ** 2
+        # A map full of steps (foliage, clutter) would cost seconds: a coarser grid bounds the work.
+        if samples <= STEP_BUDGET or min(h, w) // (2 * f) < 8:
+            break
+        f *= 2
     if sy.size == 0:
         return out
     if img.dtype == np.uint8:
         colour = img
-    else:  # 8-bit gray levels, as sigma_color
-        scale = 1.0 / 257.0 if img.dtype == np.uint16 else (255.0 if img.dtype.kind == "f" else 1.0)
-        colour = np.clip(np.rint(np.multiply(img, np.float32(scale), dtype=np.float32)), 0, 255).astype(np.uint8)
+    else:  # 8-bit gray levels, as sigma_color; float images in [0, 1] (or in gray levels, as guide_image)
+        g = np.nan_to_num(img.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        if img.dtype == np.uint16:
+            g *= np.float32(1.0 / 257.0)
+        elif img.dtype.kind == "f" and float(g.max(initial=0.0)) <= 1.0:
+            g *= np.float32(255.0)
+        colour = np.clip(np.rint(g), 0, 255).astype(np.uint8)
     cs = colour if f == 1 else cv2.resize(colour, size, interpolation=cv2.INTER_AREA)
     if cs.ndim == 2:
         cs = cs[:, :, None]
@@ -937,8 +952,9 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
     ys, xs = np.nonzero(cv2.resize(near, (w, h), interpolation=cv2.INTER_NEAREST))
     if ys.size == 0:
         return out
-    fy = (ys + np.float32(0.5)) / np.float32(f) - np.float32(0.5)
-    fx = (xs + np.float32(0.5)) / np.float32(f) - np.float32(0.5)
+    # Pixel centres on the coarse grid (its size is rounded up: the scale is size/h, not 1/f).
+    fy = (ys + np.float32(0.5)) * np.float32(size[1] / h) - np.float32(0.5)
+    fx = (xs + np.float32(0.5)) * np.float32(size[0] / w) - np.float32(0.5)
     y0, x0 = np.floor(fy).astype(np.intp), np.floor(fx).astype(np.intp)
     ty, tx = fy - y0, fx - x0
     full = colour[ys, xs].reshape(ys.size, -1).astype(np.float32)

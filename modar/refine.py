@@ -802,7 +802,9 @@ def noise_sigma(image: np.ndarray) -> float:
     r = cv2.filter2D(g.astype(np.float32, copy=False), -1, kernel, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
     # On a regular subsample of ~64k pixels, as shoulder_reference: a median does not need them all.
     k = max(1, int(math.sqrt(r.size / 65536.0)))
-    sigma = float(np.median(np.abs(r[::k, ::k]))) / (0.6745 * 6.0)
+    a = np.abs(r[::k, ::k])
+    a = a[np.isfinite(a)]  # a NaN or inf pixel (a float composite) spoils only its neighbours
+    sigma = float(np.median(a)) / (0.6745 * 6.0) if a.size else 0.0
     return max(sigma, MIN_NOISE_SIGMA)
 
 
@@ -822,7 +824,8 @@ def noise_response(measure: Callable[[np.ndarray], np.ndarray], sigma: float, *,
 def noise_scale(state: FocusState, noise_resp: float, factor: float) -> np.ndarray:
     """How much of the "floor" reliability threshold each pixel needs: ``min(1, factor·N/floor)``
     with ``N`` the measure's response to the sensor noise alone (:func:`noise_response`) and
-    ``floor`` the curve's mean away from its peak; at least :data:`MIN_NOISE_SCALE`.
+    ``floor`` the curve's mean away from its peak; at least :data:`MIN_NOISE_SCALE`; all 1 where
+    ``N`` is not positive.
 
     The threshold is there for the noise: on a curve of noise alone the peak-to-floor ratio is the
     largest of the frames' random excursions, and it takes ~1.5 dB to be above them. Where the
@@ -833,7 +836,10 @@ def noise_scale(state: FocusState, noise_resp: float, factor: float) -> np.ndarr
     unreliable peak there.
     """
     fl = _floor(state)
-    s = np.float32(factor * max(noise_resp, 0.0)) / np.maximum(fl, _TINY)
+    if not (np.isfinite(noise_resp) and noise_resp > 0):
+        # A measure blind to this noise (an unwindowed LoG quantised to 0) says nothing about it.
+        return np.ones(fl.shape, np.float32)
+    s = np.float32(factor * noise_resp) / np.maximum(fl, _TINY)
     np.clip(s, MIN_NOISE_SCALE, 1.0, out=s)
     return s.astype(np.float32, copy=False)
 

@@ -251,3 +251,25 @@ def test_sharpen_steps_checks_its_input(rng):
         sharpen_steps(v, np.zeros((16, 16, 3), np.uint8), min_step=0.0)
     with pytest.raises(ValueError, match="H×W"):
         sharpen_steps(np.zeros((16, 16, 2), np.float32), np.zeros((16, 16, 3), np.uint8), min_step=1.0)
+
+
+def test_sharpen_steps_bounds_its_work_and_reads_float_images_either_way(rng, monkeypatch):
+    import modar.densify as densify
+    from modar.densify import sharpen_steps
+
+    truth, measured, img = _two_surfaces(rng, colour=True)
+    ref = sharpen_steps(measured, img, min_step=0.4)
+    # Float colours in gray levels (as guide_image takes them) are the uint8 colours.
+    assert np.allclose(sharpen_steps(measured, img.astype(np.float32), min_step=0.4), ref)
+    # A NaN in the image does not break it.
+    bad = img.astype(np.float32) / 255.0
+    bad[3, 3, 0] = np.nan
+    assert np.isfinite(sharpen_steps(measured, bad, min_step=0.4)).all()
+    band = np.s_[:, 44:58]
+    # Odd sizes: the step is found at the same place on a map one pixel narrower.
+    odd = sharpen_steps(measured[:, :-1], img[:, :-1], min_step=0.4)
+    assert np.abs(odd - truth[:, :-1])[band].mean() < 0.3 * np.abs(measured - truth)[band].mean()
+    # Over the budget the grid coarsens: still done, still better than the ramp.
+    monkeypatch.setattr(densify, "STEP_BUDGET", 1000)
+    coarse = sharpen_steps(measured, img, min_step=0.4)
+    assert np.abs(coarse - truth)[band].mean() < 0.6 * np.abs(measured - truth)[band].mean()

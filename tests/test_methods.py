@@ -224,6 +224,19 @@ def test_the_default_moves_occlusion_steps_to_the_colour_edges():
     assert err["on away"] <= err["off away"] + 1e-6
 
 
+def test_the_default_method_takes_float_frames_with_a_nan_pixel(rng):
+    import cv2
+
+    from modar.methods import estimate
+
+    tex = rng.random((48, 64)).astype(np.float32)
+    frames = [cv2.GaussianBlur(tex, (0, 0), s) if s else tex.copy() for s in (2.0, 1.0, 0.0, 1.0, 2.0, 3.0)]
+    for f in frames:
+        f[10, 10] = np.nan
+    r = estimate(frames, [100.0 + 10 * i for i in range(6)], "default")
+    assert np.nanmedian(r.depth_sparse_mm) == pytest.approx(120.0, abs=5.0)
+
+
 def test_the_default_method_runs_on_frames_too_small_for_the_fine_grid(rng):
     """Below 8 px Tenengrad does not decimate and leaves no fine response: no fine check, no error."""
     from modar.methods import estimate

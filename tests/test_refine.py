@@ -302,3 +302,11 @@ def test_near_clipped_marks_a_window_around_saturated_pixels():
     assert not near_clipped(np.full((20, 30), 249, np.uint8), 3).any()
     assert near_clipped(np.full((4, 4), 1.0, np.float32), 0).all()
     assert near_clipped(np.full((4, 4), 65535, np.uint16), 1).all()
+
+
+def test_noise_helpers_survive_nan_pixels_and_blind_measures():
+    img = np.full((40, 40), 0.5, np.float32)
+    img[5, 5] = np.nan
+    assert noise_sigma(img) == pytest.approx(0.3)  # flat: the floor, not NaN
+    st = _state([1.0, 1.0, 3.0, 1.0, 1.0], np.linspace(5, 3, 5))
+    assert (noise_scale(st, 0.0, 2.0) == 1.0).all() and (noise_scale(st, float("nan"), 2.0) == 1.0).all()
