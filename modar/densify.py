@@ -957,20 +957,32 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
     fx = (xs + np.float32(0.5)) * np.float32(size[0] / w) - np.float32(0.5)
     y0, x0 = np.floor(fy).astype(np.intp), np.floor(fx).astype(np.intp)
     ty, tx = fy - y0, fx - x0
-    full = colour[ys, xs].reshape(ys.size, -1).astype(np.float32)
-    cs = cs.astype(np.float32)
+    # One flat index per tap, and the colours as contiguous float32 planes: one gather each.
+    nch = cs.shape[2]
+    own = [colour[ys, xs].astype(np.float32)] if colour.ndim == 2 else [colour[ys, xs, c].astype(np.float32) for c in range(nch)]
+    planes = [cs[:, :, c].astype(np.float32).ravel() for c in range(nch)]
+    cflat = coarse.ravel()
     inv2s2 = np.float32(-0.5 / (sigma_up * sigma_up))
     num = np.zeros(ys.size, np.float32)
     den = np.zeros(ys.size, np.float32)
     for dy in (0, 1):
-        yy = np.clip(y0 + dy, 0, size[1] - 1)
+        row = np.clip(y0 + dy, 0, size[1] - 1) * size[0]
         wy = ty if dy else np.float32(1.0) - ty
         for dx in (0, 1):
-            xx = np.clip(x0 + dx, 0, size[0] - 1)
+            idx = row + np.clip(x0 + dx, 0, size[0] - 1)
             wx = tx if dx else np.float32(1.0) - tx
-            diff = cs[yy, xx] - full
-            wt = wy * wx * np.exp(np.einsum("ij,ij->i", diff, diff) * inv2s2) + np.float32(1e-12)
-            num += wt * coarse[yy, xx]
+            d2 = np.zeros(ys.size, np.float32)
+            for plane, mine in zip(planes, own):
+                diff = plane[idx]
+                diff -= mine
+                diff *= diff
+                d2 += diff
+            d2 *= inv2s2
+            wt = np.exp(d2, out=d2)
+            wt *= wy
+            wt *= wx
+            wt += np.float32(1e-12)
+            num += wt * cflat[idx]
             den += wt
     out[ys, xs] = num / den
     return out
