@@ -158,6 +158,16 @@ def median_outliers(values: np.ndarray, valid: np.ndarray, *, ksize: int = 5, ma
     return cv2.bitwise_and(ok8, near).view(bool)  # 0 / 1 bytes: a proper bool array
 
 
+def _gray_level_scale(img: np.ndarray) -> float:
+    """What turns ``img``'s values into 8-bit gray levels: 1/257 for uint16, 255 for a float
+    image in [0, 1] (a float image with larger values is taken to be in gray levels already)."""
+    if img.dtype == np.uint16:
+        return 1.0 / 257.0
+    if img.dtype.kind == "f" and not float(np.nanmax(img, initial=0.0)) > 1.0:
+        return 255.0
+    return 1.0
+
+
 def guide_image(image: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
     """The composite as a float32 gray guide in gray levels (``None`` stays ``None``)."""
     if image is None:
@@ -165,13 +175,12 @@ def guide_image(image: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray 
     img = np.asarray(image)
     if img.shape[:2] != tuple(shape):
         raise ValueError(f"guide image is {img.shape[:2]}, expected {tuple(shape)}")
+    scale = _gray_level_scale(img)
     if img.ndim == 3:
         img = cv2.cvtColor(img if img.dtype in (np.uint8, np.uint16, np.float32) else img.astype(np.float32), cv2.COLOR_RGB2GRAY)
     g = img.astype(np.float32)
-    if np.asarray(image).dtype == np.uint16:
-        g /= 257.0
-    elif np.asarray(image).dtype.kind == "f" and float(np.nanmax(g)) <= 1.0:
-        g *= 255.0
+    if scale != 1.0:
+        g *= np.float32(scale)
     return g
 
 
@@ -923,12 +932,9 @@ def sharpen_steps(values: np.ndarray, image: np.ndarray, *, min_step: float, zon
         return out
     if img.dtype == np.uint8:
         colour = img
-    else:  # 8-bit gray levels, as sigma_color; float images in [0, 1] (or in gray levels, as guide_image)
+    else:  # 8-bit gray levels, as sigma_color (and as guide_image reads them)
         g = np.nan_to_num(img.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        if img.dtype == np.uint16:
-            g *= np.float32(1.0 / 257.0)
-        elif img.dtype.kind == "f" and float(g.max(initial=0.0)) <= 1.0:
-            g *= np.float32(255.0)
+        g *= np.float32(_gray_level_scale(img))
         colour = np.clip(np.rint(g), 0, 255).astype(np.uint8)
     cs = colour if f == 1 else cv2.resize(colour, size, interpolation=cv2.INTER_AREA)
     if cs.ndim == 2:

@@ -762,13 +762,18 @@ def shoulder(state: FocusState) -> np.ndarray:
     return nb
 
 
+def _subsample(a: np.ndarray) -> np.ndarray:
+    """A regular subsample of ~64k pixels of an H×W map: a robust statistic (a median, a
+    percentile) does not need them all."""
+    k = max(1, int(math.sqrt(a.size / 65536.0)))
+    return a[::k, ::k]
+
+
 def shoulder_reference(sh: np.ndarray, rel_db: np.ndarray) -> float:
     """The sweep's typical :func:`shoulder`: its median over the most reliable tenth of the
     pixels (how broad the focus curves are depends on the plane spacing, the optics and the
     texture, so a threshold on it is set relative to this). NaN when nothing is finite."""
-    # On a regular subsample of ~64k pixels: a robust statistic does not need them all.
-    k = max(1, int(math.sqrt(sh.size / 65536.0)))
-    sh, rel_db = sh[::k, ::k], rel_db[::k, ::k]
+    sh, rel_db = _subsample(sh), _subsample(rel_db)
     fin = np.isfinite(rel_db) & np.isfinite(sh)
     if not fin.any():
         return float("nan")
@@ -800,9 +805,7 @@ def noise_sigma(image: np.ndarray) -> float:
         raise ValueError(f"noise_sigma needs an image of at least 3×3 pixels, got shape {np.asarray(image).shape}")
     kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
     r = cv2.filter2D(g.astype(np.float32, copy=False), -1, kernel, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
-    # On a regular subsample of ~64k pixels, as shoulder_reference: a median does not need them all.
-    k = max(1, int(math.sqrt(r.size / 65536.0)))
-    a = np.abs(r[::k, ::k])
+    a = np.abs(_subsample(r))
     a = a[np.isfinite(a)]  # a NaN or inf pixel (a float composite) spoils only its neighbours
     sigma = float(np.median(a)) / (0.6745 * 6.0) if a.size else 0.0
     return max(sigma, MIN_NOISE_SIGMA)
