@@ -624,16 +624,16 @@ def refine(state: FocusState, method: str | DepthMethod = DEFAULT_METHOD, *, gui
             if fill_cache is not None and "guide" in fill_cache:
                 state_fill.setdefault("guide", fill_cache["guide"])
             fill_cache = state_fill
+        # The fill's and the step sharpening's parameters are in plane spacings in the method,
+        # in diopters for densify.
+        spacing = float(np.median(np.abs(np.diff(planes_dpt)))) if planes_dpt.size > 1 else 0.0
         if float(params.get("sigma_data", 0.0)) > 0:
-            # In plane spacings in the method, in diopters for the fill.
-            params["sigma_data"] = float(params["sigma_data"]) * float(np.median(np.abs(np.diff(planes_dpt))))
+            params["sigma_data"] = float(params["sigma_data"]) * spacing
         d_dpt = fill_checked(dpt, conf, g, method=m.densify, cache=fill_cache, depth_edges=depth_edges, **params)
-        if m.sharpen_planes > 0:
+        if m.sharpen_planes > 0 and spacing > 0:
             colour = guide if guide is not None else (state.blended if state.blended is not None else state.composite)
-            if colour is not None:
-                spacing = float(np.median(np.abs(np.diff(planes_dpt)))) if planes_dpt.size > 1 else 0.0
-                if spacing > 0 and np.isfinite(d_dpt).all():
-                    d_dpt = sharpen_steps(d_dpt, colour, min_step=m.sharpen_planes * spacing)
+            if colour is not None and np.isfinite(d_dpt).all():
+                d_dpt = sharpen_steps(d_dpt, colour, min_step=m.sharpen_planes * spacing)
         lo, hi = float(planes_dpt.min()), float(planes_dpt.max())
         half = 0.5 * (hi - lo) / max(1, planes_dpt.size - 1)
         np.clip(d_dpt, max(lo - half, 1e-6), hi + half, out=d_dpt)
