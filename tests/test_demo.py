@@ -98,3 +98,92 @@ def test_steps_scene_depth_within_the_plane_spacing():
         # the plane spacing around this depth
         k = int(np.clip(np.searchsorted(stack.distances_mm, d), 1, len(spacing)))
         assert abs(est - d) <= spacing[k - 1], (d, est, spacing[k - 1])
+
+
+# --------------------------------------------------------------------------- the real-photo demo
+
+PCB = Path(__file__).resolve().parents[1] / "assets" / "pcb"
+MAKE_PCB = Path(__file__).resolve().parent / "benchmarks" / "make_pcb_demo.py"
+
+
+def _make_pcb_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_pcb_demo", MAKE_PCB)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_pcb_demo_is_small_licensed_and_a_stack_of_nominal_distances():
+    files = sorted(p.name for p in PCB.iterdir())
+    assert sum((PCB / f).stat().st_size for f in files) <= 5_000_000
+    # MIT: the licence travels with the copy.
+    licence = (PCB / "LICENSE.md").read_text()
+    assert (
+        "Copyright (c) 2019 Petteri Aimonen" in licence
+        and "Permission is hereby granted" in licence
+    )
+    stack = load_stack(PCB)
+    stack.validate_images()
+    # Nothing in the folder that its stack.json does not account for.
+    assert files == sorted([*(f.file for f in stack.frames), "LICENSE.md", "stack.json"])
+    assert len(stack) == 7 and stack.shape == (768, 1024, 3)
+    assert stack.setting_kind == "distance_mm" and not stack.has_ground_truth
+    assert stack.camera is None  # the pixel pitch is not known: no invented intrinsics
+    # The placeholder of bench_real.py / public/layout.py: 4.0 … 2.5 dpt in 0.25 dpt steps.
+    assert np.allclose(1000.0 / stack.distances_mm, 4.0 - 0.25 * np.arange(7), atol=1e-6)
+    assert [f.file for f in stack.frames] == [f"pcb_{k:03d}.jpg" for k in range(1, 8)]
+    notes = stack.meta
+    assert "bench_real.py" in notes["focus_distances"] and "layout.py" in notes["focus_distances"]
+    assert "Petteri Aimonen" in notes["source"] and "MIT" in notes["licence"]
+    assert notes["command"] == "python tests/benchmarks/make_pcb_demo.py"
+
+
+def test_installed_package_names_both_demos():
+    import modar_assets
+
+    assert list(modar_assets.DEMOS) == ["render", "pcb"] and modar_assets.DEFAULT_DEMO == "render"
+    assert modar_assets.demo("render").path == modar_assets.DEMO_STACK
+    assert modar_assets.demo("pcb").path == modar_assets.PCB_STACK
+    assert (modar_assets.PCB_STACK / "stack.json").is_file()
+    with pytest.raises(ValueError, match="render, pcb"):
+        modar_assets.demo("moon")
+
+
+def _fake_pcb_source(folder: Path, rng) -> Path:
+    import cv2
+
+    folder.mkdir()
+    for k in range(1, 8):
+        img = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+        cv2.imwrite(str(folder / f"pcb_{k:03d}.jpg"), img)
+    (folder / "LICENSE.md").write_text("MIT licence text\n")
+    return folder
+
+
+def test_make_pcb_demo_rebuilds_the_bundle_from_a_source(tmp_path, rng):
+    make = _make_pcb_module()
+    src = _fake_pcb_source(tmp_path / "src", rng)
+    dest = make.make_bundle(src, tmp_path / "pcb")
+    fresh, shipped = load_stack(dest), load_stack(PCB)
+    assert fresh.shape == (24, 32, 3)  # halved
+    assert (dest / "LICENSE.md").read_bytes() == b"MIT licence text\n"
+    # The same settings and notes as the shipped bundle (only the recorded sizes differ).
+    assert [f.to_json() for f in fresh.frames] == [f.to_json() for f in shipped.frames]
+    strip = lambda meta: {k: v for k, v in meta.items() if k not in ("layout", "source")}
+    assert strip(fresh.meta) == strip(shipped.meta)
+    assert shipped.meta["layout"]["size"] == [1024, 768]
+    # Again over its own output: replaced as one set; a folder holding anything else is refused.
+    make.make_bundle(src, dest)
+    (dest / "mine.txt").write_text("not the bundle's")
+    with pytest.raises(ValueError, match="mine.txt"):
+        make.make_bundle(src, dest)
+
+
+def test_make_pcb_demo_names_what_the_source_lacks(tmp_path, rng, capsys):
+    make = _make_pcb_module()
+    src = _fake_pcb_source(tmp_path / "src", rng)
+    (src / "LICENSE.md").unlink()
+    assert make.main(["--source", str(src), "--dest", str(tmp_path / "pcb")]) == 2
+    assert "LICENSE.md" in capsys.readouterr().err and not (tmp_path / "pcb").exists()
