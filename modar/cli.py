@@ -9,7 +9,6 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,7 +33,8 @@ from .cli_common import (  # noqa: F401  (re-exported: the CLI's helpers keep th
     _max_pixels,
     _stack_inputs,
     _write_json,
-    demo_stack_path,
+    add_demo_argument,
+    stack_or_demo,
 )
 from .cli_depth import add_method_arguments, cmd_depth, cmd_mesh, method_from_args  # noqa: F401
 
@@ -154,7 +154,7 @@ def cmd_dof(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    stack_path = Path(args.stack) if args.stack else demo_stack_path()
+    stack_path = stack_or_demo(args.stack, args.demo)
     stack = _load_stack_args(args, stack_path)
     stack.validate_images()
     shape = stack.shape
@@ -264,6 +264,7 @@ def _add_info_parser(sub: Any, name: str, *, alias: bool = False) -> None:
         description="Validate a stack folder and list its frames.",
     )
     i.add_argument("stack", nargs="?", help="stack folder; default: the bundled demo")
+    add_demo_argument(i)
     i.add_argument("--json", action="store_true", help="print JSON")
     i.set_defaults(func=cmd_info)
 
@@ -292,6 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "stack", nargs="?", help="stack folder (with stack.json); default: the bundled demo"
     )
+    add_demo_argument(d)
     d.add_argument(
         "-o",
         "--output",
@@ -527,6 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="stack folder, `modar depth` output folder, or depth file (.npy mm / 16-bit .png); "
         "default: the bundled demo",
     )
+    add_demo_argument(m, what="input")
     m.add_argument(
         "-o",
         "--output",

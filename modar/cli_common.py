@@ -56,13 +56,48 @@ class Progress:
             self.shown = False
 
 
-def demo_stack_path() -> Path:
-    """The bundled demo stack (installed with MODAR as ``modar_assets/demo``)."""
-    from modar_assets import DEMO_STACK
+def demo_stack_path(name: str | None = None) -> Path:
+    """The bundled demo stack ``name`` (default: the rendered one), installed with ``modar_assets``."""
+    import modar_assets
 
-    if not (DEMO_STACK / "stack.json").is_file():
-        raise CliError(f"{DEMO_STACK}: the bundled demo stack is missing (reinstall MODAR)")
-    return DEMO_STACK
+    demo = modar_assets.demo(name or modar_assets.DEFAULT_DEMO)
+    if not (demo.path / "stack.json").is_file():
+        raise CliError(f"{demo.path}: {demo.title} is missing (reinstall MODAR)")
+    return demo.path
+
+
+def add_demo_argument(parser: argparse.ArgumentParser, what: str = "stack") -> None:
+    """``--demo NAME``: one of the bundled demo stacks instead of a ``what`` argument."""
+    import modar_assets
+
+    choices = list(modar_assets.DEMOS)
+    parser.add_argument(
+        "--demo",
+        choices=choices,
+        metavar="NAME",
+        help=f"run on a bundled demo stack instead of a {what}: {' or '.join(choices)} "
+        f"(default when no {what} is given: {modar_assets.DEFAULT_DEMO}, the rendered scene with "
+        "ground truth; pcb: real photos of a circuit board)",
+    )
+
+
+def stack_or_demo(given: str | None, demo: str | None, what: str = "stack") -> Path:
+    """The folder a command reads: ``given``, else the bundled demo (``--demo`` or the default).
+
+    Both at once is an error; the demo used is announced on stderr.
+    """
+    import modar_assets
+
+    if given and demo:
+        raise CliError(f"--demo {demo} and the {what} {given!r}: give one or the other")
+    if given:
+        return Path(given)
+    path = demo_stack_path(demo)
+    d = modar_assets.demo(demo or modar_assets.DEFAULT_DEMO)
+    how = f"--demo {demo}" if demo else f"no {what} given"
+    note = f" ({d.note})" if d.note else ""
+    print(f"modar: {how}, using {d.title} {path}{note}", file=sys.stderr)
+    return path
 
 
 def _write_json(path: Path, obj: Any) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,7 @@ from .cli_common import (
     _load_stack_args,
     _stack_inputs,
     _write_json,
-    demo_stack_path,
+    stack_or_demo,
 )
 
 # --------------------------------------------------------------------------- depth
@@ -49,9 +48,7 @@ def cmd_depth(args: argparse.Namespace) -> int:
     from .register import reference_truth
     from .stack import atomic_write_bytes
 
-    stack_path = Path(args.stack) if args.stack else demo_stack_path()
-    if not args.stack:
-        print(f"modar: no stack given, using the bundled demo stack {stack_path}", file=sys.stderr)
+    stack_path = stack_or_demo(args.stack, args.demo)
     stack = _load_stack_args(args, stack_path)
     method = method_from_args(args)
     # Everything is checked before the work and before the first byte: the output folder (not
@@ -354,9 +351,7 @@ def cmd_mesh(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in meshing.MESH_SUFFIXES:
         raise CliError(f"{out}: the mesh file must end in {', '.join(meshing.MESH_SUFFIXES)}")
-    src = Path(args.input) if args.input else demo_stack_path()
-    if not args.input:
-        print(f"modar: no input given, using the bundled demo stack {src}", file=sys.stderr)
+    src = stack_or_demo(args.input, args.demo, what="input")
     if src.is_dir() and (src / "stack.json").is_file():
         depth, K, colors, notes = _depth_from_stack(args, src)
     else:

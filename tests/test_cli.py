@@ -129,6 +129,40 @@ def test_depth_on_a_bad_stack_is_one_line_exit_2(tmp_path, capsys):
     assert code == 2 and "no such stack folder" in err and "Traceback" not in err
 
 
+def test_depth_demo_pcb_runs_on_the_real_photos(tmp_path, capsys):
+    code, out, err = run(["depth", "--demo", "pcb", "-o", str(tmp_path / "out"), "-q"], capsys)
+    assert code == 0, err
+    assert "--demo pcb" in err and "nominal" in err  # which demo, and that its mm are placeholders
+    assert "7 frames 1024×768" in out and "against ground truth" not in out
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["stack"] == str(ROOT / "assets" / "pcb") and "ground_truth" not in summary
+    assert summary["size"] == [1024, 768] and summary["fill_rate"] > 0.5 and summary["points"] > 0
+    assert sorted(summary["outputs"]) == sorted(p.name for p in (tmp_path / "out").iterdir())
+    # The depth runs near (the header pins, bottom) to far (the barcode card, top).
+    depth = np.load(tmp_path / "out" / "depth.npy")
+    assert np.nanmedian(depth[-150:]) < np.nanmedian(depth[:150])
+
+
+def test_demo_choices_and_conflicts_are_clear_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["depth", "--demo", "moon", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "'render', 'pcb'" in err
+    code, _, err = run(["depth", str(DEMO), "--demo", "pcb", "-o", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.count("\n") == 1 and "--demo pcb and the stack" in err
+    code, _, err = run(["mesh", str(DEMO), "--demo", "pcb", "-o", str(tmp_path / "m.ply")], capsys)
+    assert code == 2 and "--demo pcb and the input" in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "m.ply").exists()
+
+
+def test_info_names_the_demo_it_describes(capsys):
+    code, out, err = run(["stack", "info", "--demo", "pcb", "--json"], capsys)
+    info = json.loads(out)
+    assert code == 0 and info["frames"] == 7 and info["ground_truth"] is None
+    code, out, err = run(["info", "--json"], capsys)
+    assert code == 0 and json.loads(out)["frames"] == 24 and "no stack given" in err
+
+
 def test_console_script_entry_point_runs():
     proc = subprocess.run(
         [sys.executable, "-m", "modar.cli", "--version"], capture_output=True, text=True, timeout=60
