@@ -13,6 +13,7 @@ import pytest
 from modar.cli import main as modar_main
 from modar.simulate import scene_names
 from modar_viewer import cli
+from modar_viewer.gui import wait_for
 from modar_viewer.testing import free_port, http_ok, simulated_stack
 
 
@@ -76,30 +77,92 @@ def test_start_prints_the_real_url_and_serves(stack_dir, capsys):
         server.stop()
 
 
-def test_no_arguments_open_the_bundled_demo(stack_dir, monkeypatch, capsys):
+def _demo_at(monkeypatch, name: str, path: Path) -> None:
+    """Point the bundled demo ``name`` at ``path`` for one test."""
+    import dataclasses
+
     import modar_assets
 
-    monkeypatch.setattr(modar_assets, "DEMO_STACK", stack_dir)
+    demo = dataclasses.replace(modar_assets.DEMOS[name], path=path)
+    monkeypatch.setitem(modar_assets.DEMOS, name, demo)
+
+
+def test_no_arguments_open_the_bundled_demo(stack_dir, monkeypatch, capsys):
+    _demo_at(monkeypatch, "render", stack_dir)
     args = cli.build_parser().parse_args(["--port", "0"])
     server, gui, engine, url = cli.start(args)
     try:
         # Visitors see a name, not the install path of the demo (case 15).
         assert (
-            engine.source.name == "the bundled demo stack"
-            and "the demo stack" in capsys.readouterr().out
+            engine.source.name == "the bundled rendered demo"
+            and "the bundled rendered demo" in capsys.readouterr().out
         )
         assert engine.view.status.n_frames == 5
+        # The About panel says which demo this is.
+        assert wait_for(lambda: "**Demo: rendered**" in gui.about.content)
+        assert "ground-truth depth" in gui.about.content
     finally:
         engine.stop()
         server.stop()
 
 
 def test_a_missing_demo_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    _demo_at(monkeypatch, "render", tmp_path / "gone")
+    code, _, err = run_main(["--port", str(free_port())], capsys)
+    assert code == 2 and "rendered demo is missing" in err and "--simulate" in err
+
+
+@pytest.mark.parametrize("argv", [[], ["--demo", "render"], ["--demo", "pcb"]])
+def test_demo_opens_the_bundled_stack_it_names(argv):
     import modar_assets
 
-    monkeypatch.setattr(modar_assets, "DEMO_STACK", tmp_path / "gone")
-    code, _, err = run_main(["--port", str(free_port())], capsys)
-    assert code == 2 and "demo stack is missing" in err and "--simulate" in err
+    args = cli.build_parser().parse_args(argv)
+    want = modar_assets.DEMOS[args.demo or "render"]
+    source = cli.open_source(args)
+    assert source.kind == "recorded" and source.name == want.title
+    assert Path(source.stack.root) == want.path and source.about == want.about
+    if args.demo == "pcb":
+        assert len(source.stack) == 7 and not source.stack.has_ground_truth
+
+
+def test_the_pcb_demo_serves_real_photos_and_says_so(capsys):
+    args = cli.build_parser().parse_args(["--demo", "pcb", "--port", "0"])
+    server, gui, engine, url = cli.start(args)
+    try:
+        assert "the bundled real-photo demo (pcb)" in capsys.readouterr().out
+        assert engine.view.source.width == 1024 and engine.view.status.n_frames == 7
+        assert wait_for(lambda: "**Demo: real photos**" in gui.about.content)
+        about = gui.about.content
+        assert "Petteri Aimonen" in about and "MIT" in about and "No ground truth" in about
+    finally:
+        engine.stop()
+        server.stop()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--demo", "pcb", "--stack", "x"], "argument --stack: not allowed with argument --demo"),
+        (["--demo", "pcb", "--simulate"], "argument --simulate: not allowed with argument --demo"),
+        (["--demo", "moon"], "invalid choice: 'moon' (choose from 'render', 'pcb')"),
+    ],
+)
+def test_demo_usage_errors_name_the_choices(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_rig_options_with_a_demo_are_an_error(capsys):
+    code, _, err = run_main(["--demo", "pcb", "--lens", "webcam", "--port", "0"], capsys)
+    assert code == 2 and "--lens: rig options need --device or --simulate, not --demo" in err
+
+
+def test_help_lists_the_demos(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--demo NAME" in text and "render or pcb" in text and "real photos" in text
 
 
 def test_unknown_scene_is_a_usage_error(capsys):

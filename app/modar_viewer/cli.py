@@ -46,6 +46,15 @@ def _seconds(text: str) -> float:
     return v
 
 
+def _demos() -> dict:
+    """The bundled demos by ``--demo`` name (package ``modar_assets``; empty when not installed)."""
+    try:
+        from modar_assets import DEMOS
+    except ImportError:  # pragma: no cover - broken install
+        return {}
+    return DEMOS
+
+
 def build_parser() -> argparse.ArgumentParser:
     from modar.hardware.rig import CAMERA_KINDS, DEFAULT_DEVICES, LENS_KINDS
     from modar.simulate import scene_names
@@ -54,13 +63,21 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Browser viewer for MODAR depth from focus: the all-in-focus composite, the depth map and the "
         "3D point cloud of a focal stack, with the lens, sweep, LoG and threshold as live controls. "
-        "Without arguments it opens the bundled demo stack; --device runs the live rig (the lens "
-        "slider drives the lens, 'Capture sweep' records a new stack), --simulate the same with a "
-        "simulated lens and camera.",
+        "Without arguments it opens the bundled rendered demo stack (--demo pcb: real photos); "
+        "--device runs the live rig (the lens slider drives the lens, 'Capture sweep' records a new "
+        "stack), --simulate the same with a simulated lens and camera.",
     )
     what = parser.add_mutually_exclusive_group()
     what.add_argument(
         "--stack", metavar="DIR", help="open a recorded stack (a folder with stack.json)"
+    )
+    what.add_argument(
+        "--demo",
+        choices=list(_demos()),
+        metavar="NAME",
+        help=f"open a bundled demo stack: {' or '.join(_demos())} (the default without --stack, "
+        "--simulate or --device: render, a simulated scene with ground truth; pcb: real photos of a "
+        "circuit board, no ground truth)",
     )
     what.add_argument(
         "--simulate",
@@ -162,19 +179,26 @@ def check_port_free(host: str, port: int) -> None:
             raise ViewerError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
 
 
-def demo_stack_path() -> Path:
-    """The bundled demo stack (package ``modar_assets``)."""
+def demo_of(args: argparse.Namespace):
+    """The bundled demo (:class:`modar_assets.Demo`) the arguments open: ``--demo`` or the default."""
     try:
-        from modar_assets import DEMO_STACK
+        import modar_assets
     except ImportError:  # pragma: no cover - broken install
         raise ViewerError(
-            "the bundled demo stack (package modar_assets) is not installed; use --stack DIR or --simulate"
+            "the bundled demo stacks (package modar_assets) are not installed; use --stack DIR or --simulate"
         ) from None
-    if not (Path(DEMO_STACK) / "stack.json").is_file():
-        raise ViewerError(
-            f"{DEMO_STACK}: the bundled demo stack is missing; use --stack DIR or --simulate"
-        )
-    return Path(DEMO_STACK)
+    try:
+        return modar_assets.demo(getattr(args, "demo", None) or modar_assets.DEFAULT_DEMO)
+    except ValueError as exc:
+        raise ViewerError(str(exc)) from None
+
+
+def demo_stack_path(args: argparse.Namespace) -> Path:
+    """The folder of the bundled demo the arguments open (default: the rendered one)."""
+    demo = demo_of(args)
+    if not (Path(demo.path) / "stack.json").is_file():
+        raise ViewerError(f"{demo.path}: {demo.title} is missing; use --stack DIR or --simulate")
+    return Path(demo.path)
 
 
 _RIG_OPTIONS = ("lens", "camera", "camera_device", "calibration", "settle", "size")
@@ -187,10 +211,13 @@ def source_mode(args: argparse.Namespace) -> str:
         for name in _RIG_OPTIONS
         if getattr(args, name, None) is not None
     ]
-    if args.stack is not None:
+    opened = (
+        "--stack" if args.stack is not None else "--demo" if getattr(args, "demo", None) else None
+    )
+    if opened:
         if given:
             raise ViewerError(
-                f"{' '.join(given)}: rig options need --device or --simulate, not --stack"
+                f"{' '.join(given)}: rig options need --device or --simulate, not {opened}"
             )
         return "recorded"
     if args.simulate:
@@ -224,7 +251,7 @@ def _describe(args: argparse.Namespace) -> str:
             + (f" on {device}" if device else "")
             + f" and the {args.camera or default_camera_kind(lens)} camera"
         )
-    return str(args.stack) if args.stack is not None else "the demo stack"
+    return str(args.stack) if args.stack is not None else demo_of(args).title
 
 
 def open_source(args: argparse.Namespace):
@@ -260,9 +287,8 @@ def open_source(args: argparse.Namespace):
             )
         if args.stack is not None:
             return open_recorded(args.stack, name=_public_name(args, args.stack))
-        return open_recorded(
-            demo_stack_path(), name="the bundled demo stack"
-        )  # not its install path
+        demo = demo_of(args)  # shown by its title, not its install path
+        return open_recorded(demo_stack_path(args), name=demo.title, about=demo.about)
     except ViewerError:
         raise
     except (ValueError, OSError) as exc:  # StackError and HardwareError are ValueErrors

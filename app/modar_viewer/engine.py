@@ -508,6 +508,7 @@ class Engine:
             lens=src.lens,
             intrinsics_guessed=guessed,
             fov_y_rad=float(2 * math.atan2(h / 2, K[1, 1])),
+            about=getattr(src, "about", ""),
         )
 
     def _K(self, stack: FocalStack) -> np.ndarray:

@@ -254,6 +254,7 @@ class SourceInfo:
     lens: LiquidLens | None
     intrinsics_guessed: bool
     fov_y_rad: float
+    about: str = ""  # what the stack is (a bundled demo's description), for the About panel
 
 
 @dataclass(frozen=True)

@@ -158,14 +158,18 @@ class RecordedSource:
         Frames near to far. Decoded frames are not cached here (the engine caches them).
     name : str, optional
         Shown in the status line; defaults to the stack's folder.
+    about : str, optional
+        What the stack is, for the About panel (Markdown; a bundled demo says whether it is
+        rendered or real photos, its source, licence and ground truth).
     """
 
     kind: SourceKind = "recorded"
     can_capture = False
 
-    def __init__(self, stack: FocalStack, *, name: str | None = None) -> None:
+    def __init__(self, stack: FocalStack, *, name: str | None = None, about: str = "") -> None:
         self.stack = stack
         self.name = name or (str(stack.root) if stack.root is not None else "in-memory stack")
+        self.about = about
         self.setting_kind = stack.setting_kind
         settings = stack.settings
         self.setting_limits = (float(settings.min()), float(settings.max()))
@@ -200,16 +204,17 @@ class RecordedSource:
         return self.setting_limits[0], self.setting_limits[1], len(self.stack)
 
 
-def open_recorded(path: str | Path, *, name: str | None = None) -> RecordedSource:
+def open_recorded(path: str | Path, *, name: str | None = None, about: str = "") -> RecordedSource:
     """Load the stack folder (or stack.json) at ``path``; raises :class:`StackError` naming it.
 
     ``name`` is what the status line calls it (default the path as given); ``~`` is not
     expanded (the shell does that for a command line; a visitor's name never reaches here raw).
+    ``about`` says what the stack is (a bundled demo's description) in the About panel.
     """
     if not str(path).strip():
         raise StackError("no stack path given (type the folder that holds stack.json)")
     p = Path(path)
-    return RecordedSource(load_stack(p), name=name if name is not None else str(p))
+    return RecordedSource(load_stack(p), name=name if name is not None else str(p), about=about)
 
 
 def frame_settings(source: Source, stack: FocalStack) -> np.ndarray:

@@ -68,7 +68,8 @@ def about_markdown(
     sweep_mm: tuple[float, float] | None = None,
     planes: int | None = None,
 ) -> str:
-    """What MODAR does, in six steps, and the optics of the rig on show (with the current sweep)."""
+    """What MODAR does, in six steps, what the stack on show is (a bundled demo: rendered or real
+    photos) and the optics of the rig (with the current sweep)."""
     text = (
         "**MODAR** measures depth from focus: a liquid lens sweeps the focus and one camera films it.\n\n"
         "1. acquire a focal stack, one frame per lens setting\n"
@@ -100,7 +101,8 @@ def about_markdown(
     else:
         d0, d1 = source.distance_range_mm
         optics.append(f"{source.n_frames} frames, {d0:.0f}–{d1:.0f} mm")
-    return text + "\n**Rig:** " + " · ".join(optics) + f"  \n_{source.kind} · {source.name}_"
+    what = f"\n{source.about}\n" if source.about else ""
+    return text + what + "\n**Rig:** " + " · ".join(optics) + f"  \n_{source.kind} · {source.name}_"
 
 
 def live_caption(view: View) -> str:
