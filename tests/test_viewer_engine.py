@@ -82,6 +82,41 @@ def test_pick_pixel_finds_the_pixel_a_ray_goes_through():
     assert compute.pick_pixel((0, 0, 0), (0, 0, -1), pts_m, K, depth.shape) is None  # looking away
 
 
+def test_rejected_pixels_are_hatched_on_the_picture_and_tinted_in_the_cloud_colours():
+    rejected = np.zeros((40, 60), bool)
+    rejected[10:30, 20:50] = True
+    depth = np.linspace(400, 800, 40 * 60, dtype=np.float32).reshape(40, 60)  # dense: all known
+    plain, rng = compute.depth_picture(depth, colormap="turbo", range_mm=None)
+    marked, rng2 = compute.depth_picture(depth, colormap="turbo", range_mm=None, rejected=rejected)
+    assert rng == rng2
+    painted = (marked != plain).any(axis=-1)
+    assert (marked[painted] == compute.REJECTED_RGB).all()
+    assert (
+        painted[:, :60][rejected].mean() == pytest.approx(0.5, abs=0.05)
+        and not painted[:, :60][~rejected].any()
+    )
+    assert not painted[:, 60:].any()  # the colour bar is left alone
+    # A frame wider than the panel: the mask is sampled on the depth's own grid.
+    big = np.kron(rejected, np.ones((20, 20), bool))
+    wide, _ = compute.depth_picture(
+        np.kron(depth, np.ones((20, 20), np.float32)), colormap="turbo", range_mm=rng, rejected=big
+    )
+    small = cv2.resize(
+        big.astype(np.uint8), (wide.shape[1] - 72, wide.shape[0]), interpolation=cv2.INTER_NEAREST
+    )
+    hit = (wide[:, : small.shape[1]] == compute.REJECTED_RGB).all(axis=-1)
+    assert hit.any() and not hit[small == 0].any()
+    # The cloud's colours: uint16 gray in, 8-bit RGB out; only the rejected pixels change.
+    gray16 = np.full((40, 60), 40_000, np.uint16)
+    out = compute.mark_rejected(gray16, rejected)
+    assert out.shape == (40, 60, 3) and out.dtype == np.uint8
+    assert (out[~rejected] == 40_000 >> 8).all()
+    tint = out[rejected][0].astype(int)
+    assert tint[0] > 156 and tint[1] < 156 and tint[2] > 156  # towards magenta
+    rgb = np.full((40, 60, 3), 7, np.uint8)
+    assert compute.mark_rejected(rgb, rejected) is not rgb and (rgb == 7).all()  # a copy
+
+
 def test_camera_pose_is_behind_and_above_the_rig():
     pts = np.array([[0.0, 0.0, 1.0], [0.1, 0.05, 1.2]], np.float32)
     position, look_at = compute.camera_pose_for(pts)

@@ -280,3 +280,113 @@ def test_a_stack_opens_with_its_own_point_size_and_overlay_scale(viewer):
     src = engine.view.source
     assert gui.frustum.scale == pytest.approx(src.distance_range_mm[0] / 6000.0)
     assert gui.point_size.value == engine.params.point_size_mm != 3.0
+
+
+# --------------------------------------------------------------------------- issue 16: thresholds
+
+
+def magenta(image: np.ndarray) -> np.ndarray:
+    """The pixels painted in the rejected pixels' colour."""
+    from modar_viewer.compute import REJECTED_RGB
+
+    return (image == np.array(REJECTED_RGB, np.uint8)).all(axis=-1)
+
+
+def test_rejected_pixels_show_in_dense_output_and_the_legend_says_what_the_status_says(viewer):
+    from modar_viewer.compute import mark_rejected
+    from modar_viewer.texts import shows_text
+
+    server, gui, engine = viewer
+    assert gui.mark_rejected.value is True  # on by default: the threshold's effect is visible
+    change(engine, gui.threshold, 1.0)  # dB: rejects about a third of this stack
+    v = engine.view
+    rejected = ~v.result.valid
+    assert v.status.fill_rate == 1.0 and 0.1 < rejected.mean() < 0.9  # dense: every pixel filled
+    # The picture is the frame's own grid (160 px wide) beside its colour bar: the stripes lie on
+    # rejected pixels only, and on about half of them (every other diagonal band).
+    hatched = magenta(gui.depth.image[:, :160])
+    assert hatched.any() and not (hatched & ~rejected).any()
+    assert hatched.sum() == pytest.approx(0.5 * rejected.sum(), rel=0.1)
+    # In the cloud (every pixel a point, raster order) the rejected points are tinted, the rest not.
+    colors = np.asarray(gui._cloud.colors)
+    want = mark_rejected(v.result.composite, rejected).reshape(-1, 3)
+    np.testing.assert_array_equal(colors, want)
+    assert not np.array_equal(colors[rejected.ravel()], v.result.composite[rejected].reshape(-1, 3))
+    # One phrase in the status and in the legend: the measured share and how the rest looks.
+    phrase = shows_text(v.status)
+    assert phrase in gui.status.content and phrase in gui.depth_legend.content
+    assert f"measured **{100 * v.status.measured_fill_rate:.1f} %**" in gui.status.content
+    assert (
+        f"the {100 * rejected.mean():.1f} % rejected are filled" in phrase and "hatched" in phrase
+    )
+    change(engine, gui.mark_rejected, False)
+    assert not magenta(gui.depth.image[:, :160]).any()
+    np.testing.assert_array_equal(np.asarray(gui._cloud.colors), v.result.composite.reshape(-1, 3))
+    assert "not marked" in gui.depth_legend.content and "not marked" in gui.status.content
+
+
+def test_a_method_without_fill_says_measured_only_in_the_status_and_the_legend(viewer):
+    server, gui, engine = viewer
+    change(engine, gui.method, "thesis")
+    assert gui.output.value == "dense"  # the control, …
+    for text in (gui.status.content, gui.depth_legend.content):  # … and what is actually shown
+        assert "measured pixels only (the method fills nothing)" in text and "dense:" not in text
+    rejected = ~engine.view.result.valid
+    assert rejected.any() and magenta(gui.depth.image[:, :160])[rejected].any()
+
+
+def test_a_method_switch_keeps_the_tuned_sigma_and_threshold_or_says_what_it_reset(viewer):
+    server, gui, engine = viewer
+    change(engine, gui.sigma, 2.5)
+    change(engine, gui.threshold, 1.0)  # the default's energy window and dB threshold, tuned
+    change(engine, gui.method, "fast")  # the same measure: both carry over
+    assert (
+        (gui.sigma.value, gui.threshold.value)
+        == (2.5, 1.0)
+        == (
+            engine.params.sigma_px,
+            engine.params.threshold,
+        )
+    )
+    assert "kept your energy window sigma 2.5 px and peak threshold 1 dB" in gui.notices[-1][2]
+    change(engine, gui.method, "thesis")  # the LoG: other units, the thesis' own values …
+    assert (gui.sigma.value, gui.threshold.value) == (1.5, 1.0)
+    note = gui.notices[-1][2]
+    assert "LoG sigma 1.5 px" in note and "your energy window sigma 2.5 px" in note  # … said so
+    assert note in gui.status.content  # every visitor's status says it too
+    change(engine, gui.threshold, 6.0)  # the thesis' gray-level threshold, tuned
+    change(engine, gui.method, "default")
+    assert (gui.sigma.value, gui.threshold.value) == (2.5, 1.0)
+    assert "restored your energy window sigma 2.5 px" in gui.notices[-1][2]
+    change(engine, gui.method, "thesis")
+    assert gui.threshold.value == engine.params.threshold == 6.0
+    assert engine.view.result.method.select.min_response == 6.0
+
+
+def test_the_compare_toggle_shows_the_thesis_depth_map_and_cloud(viewer):
+    from modar_viewer.compute import COMPARE_RGB
+
+    server, gui, engine = viewer
+    assert not gui.compare.value and not gui.compare_depth.visible and gui._compare_cloud is None
+    change(engine, gui.compare, True)
+    v = engine.view
+    assert gui.compare_depth.visible and gui.compare_text.visible
+    assert gui.compare_depth.image.shape == gui.depth.image.shape
+    assert v.compare_result.method.name == "thesis" and v.result.method.name == "default"
+    n = int(v.compare_result.valid.sum())
+    assert gui._compare_cloud.points.shape[0] == n  # the thesis' measured pixels (no fill)
+    assert tuple(np.asarray(gui._compare_cloud.colors).ravel()) == COMPARE_RGB  # one colour
+    assert f"{100 * n / v.compare_result.valid.size:.1f} %" in gui.compare_text.content
+    assert "thesis" in gui.status.content.partition("compare:")[2]
+    cloud, picture = gui._compare_cloud, gui.compare_depth.image
+    change(
+        engine, gui.threshold, 1.0
+    )  # the method's threshold: the thesis' cloud is not sent again
+    assert gui._compare_cloud is cloud and engine.view.compare_result is v.compare_result
+    change(engine, gui.colormap, "viridis")  # … its picture follows the colormap
+    assert not np.array_equal(gui.compare_depth.image, picture)
+    gui.show_compare_cloud.value = False
+    assert gui._compare_cloud.visible is False and gui._cloud.visible is True
+    change(engine, gui.compare, False)
+    assert not gui.compare_depth.visible and gui._compare_cloud is None
+    assert "compare:" not in gui.status.content

@@ -307,3 +307,112 @@ def test_the_viewer_registers_the_frames_as_modar_depth_does():
             np.testing.assert_array_equal(eng.view.result.depth_mm, want.depth_mm)
         finally:
             eng.stop()
+
+
+# --------------------------------------------------------------------------- issue 16
+
+
+def test_switch_method_keeps_restores_or_names_the_tuned_values():
+    import dataclasses
+
+    from modar_viewer.params import switch_measure, switch_method
+
+    p = Params(setting=0.0, sweep_lo=0.0, sweep_hi=1.0, planes=8, sigma_px=2.5)  # window tuned
+    changes, tuning, note = switch_method(p, {}, "fast")
+    assert changes["sigma_px"] == 2.5 and changes["peak"] == PRESETS["fast"].peak.model
+    assert note == "fast: kept your energy window sigma 2.5 px"
+    p = dataclasses.replace(p, **changes)
+    changes, tuning, note = switch_method(p, tuning, "thesis")  # other units: the LoG's own
+    assert (changes["sigma_px"], changes["threshold"]) == (1.5, 1.0)
+    assert "LoG sigma 1.5 px (the preset's)" in note and "your energy window sigma 2.5 px" in note
+    p = dataclasses.replace(p, **{**changes, "threshold": 4.0, "peak": "gauss3"})  # LoG, peak tuned
+    changes, tuning, note = switch_method(p, tuning, "default")
+    assert changes["sigma_px"] == 2.5 and changes["threshold"] == 0.0
+    assert "restored your energy window sigma 2.5 px" in note and "threshold 4 gray levels" in note
+    assert "peak model gauss3 → log-parabola (the preset's)" in note
+    p = dataclasses.replace(p, **changes)
+    changes, tuning, note = switch_measure(p, tuning, "log")  # the measure dropdown, the same rule
+    assert changes["threshold"] == 4.0 and "restored your threshold 4 gray levels" in note
+    # Untouched controls: a plain switch, nothing to say.
+    fresh_p = Params(setting=0.0, sweep_lo=0.0, sweep_hi=1.0, planes=8)
+    assert switch_method(fresh_p, {}, "thesis")[2] is None
+    # A value set back to the preset's is the preset's again (not remembered as tuned).
+    p = dataclasses.replace(fresh_p, sigma_px=2.5)
+    _, tuning, _ = switch_method(p, {}, "thesis")
+    _, tuning, _ = switch_method(
+        dataclasses.replace(fresh_p, **method_fields("default")), tuning, "thesis"
+    )
+    assert (
+        switch_method(dataclasses.replace(fresh_p, **method_fields("thesis")), tuning, "default")[
+            0
+        ]["sigma_px"]
+        == PRESETS["default"].measure.window_sigma_px
+    )
+
+
+def test_select_method_reports_the_switch_in_the_status(engine):
+    settle(engine, threshold=1.0)
+    note = engine.select_method("thesis")
+    assert engine.wait_idle(TIMEOUT_S)
+    assert "peak threshold 1 dB" in note and engine.view.status.message == note
+    assert engine.select_method("default") == "default: restored your peak threshold 1 dB"
+    assert engine.wait_idle(TIMEOUT_S)
+    assert engine.view.result.method.select.min_peak_db == 1.0
+
+
+def test_the_compare_toggle_runs_the_thesis_through_the_same_pipeline_only_while_on(
+    engine, stack, monkeypatch
+):
+    import modar_viewer.viewpass as viewpass
+    from modar_viewer.viewpass import PictureConfig, depth_picture
+
+    sweeps: list[str] = []
+    real = viewpass.sweep
+
+    def spy(frames, distances_mm, method, **kw):
+        sweeps.append(method.name)
+        return real(frames, distances_mm, method, **kw)
+
+    monkeypatch.setattr(viewpass, "sweep", spy)
+    settle(engine, threshold=1.0)
+    settle(engine, sigma_px=2.0)
+    assert sweeps == [] and engine.view.compare_result is None  # off: nothing computed
+    settle(engine, compare=True)
+    v = engine.view
+    sel = list(v.selection)
+    want = fresh(stack, Params(**{**engine.params.__dict__, **method_fields("thesis")}), sel)
+    np.testing.assert_array_equal(v.compare_result.depth_mm, want.depth_mm)
+    np.testing.assert_array_equal(v.compare_result.valid, want.valid)
+    assert v.result.method.name == "default*" and sweeps == ["thesis"]
+    # Its picture spans the method's colour range (the two compare pixel for pixel).
+    pic = depth_picture(
+        v.compare_result, PictureConfig(engine.params.colormap, v.depth_range_mm, True)
+    )
+    np.testing.assert_array_equal(v.compare_image, pic[0])
+    assert v.status.compare_method == "thesis"
+    assert v.status.compare_measured_rate == pytest.approx(float(want.valid.mean()))
+    settle(engine, threshold=1.5)  # the method's threshold: the thesis' sweep is kept …
+    settle(engine, colormap="viridis")
+    assert (
+        sweeps == ["thesis"] and engine.view.compare_result is v.compare_result
+    )  # … from the memo
+    assert not np.array_equal(engine.view.compare_image, v.compare_image)  # the new colormap
+    settle(engine, compare=False)
+    settle(engine, threshold=2.0)
+    assert engine.view.compare_image is None and engine.view.status.compare_method is None
+    assert sweeps == ["thesis"]
+    engine.select_method("thesis")  # the thesis itself: its own sweep is the compared one
+    settle(engine, compare=True)
+    assert sweeps == ["thesis"] and engine.view.compare_result is engine.view.result
+
+
+def test_marking_the_rejected_pixels_leaves_the_result_and_the_exports_alone(engine, tmp_path):
+    settle(engine, threshold=1.0)
+    marked = engine.view
+    ply = engine.export("PLY")[1]
+    settle(engine, mark_rejected=False)
+    plain = engine.view
+    assert plain.result is marked.result and engine.export("PLY")[1] == ply
+    assert not np.array_equal(plain.depth_image, marked.depth_image)
+    assert not np.array_equal(plain.cloud_colors, marked.cloud_colors)
+    np.testing.assert_array_equal(plain.cloud_points_m, marked.cloud_points_m)

@@ -8,6 +8,7 @@ ray, a good initial camera pose, and the bytes of the exported files.
 
 from __future__ import annotations
 
+import functools
 import math
 import tempfile
 from collections.abc import Sequence
@@ -39,6 +40,11 @@ __all__ = [
     "to_display_rgb",
     "response_image",
     "depth_picture",
+    "REJECTED_RGB",
+    "COMPARE_RGB",
+    "COMPARE_COLOUR",
+    "hatch_rejected",
+    "mark_rejected",
     "depth_colors",
     "depth_range",
     "cloud_points",
@@ -61,6 +67,21 @@ OVERHEAD_MAX_POINTS = 40_000
 
 #: Width of the colour bar beside the depth picture.
 _COLORBAR_PX = 72
+
+#: The colour that marks rejected pixels: magenta stripes on the depth picture, a magenta tint in
+#: the cloud (a hue that no photo and neither end of the turbo / viridis colormaps is made of).
+REJECTED_RGB = (255, 0, 255)
+
+#: The colour of the compared method's cloud (the compare toggle), and its name in the texts.
+COMPARE_RGB = (0, 200, 255)
+COMPARE_COLOUR = "cyan"
+
+#: Width of a hatching stripe, picture pixels: every other diagonal band of the rejected pixels is
+#: painted, so the filled depth shows through between the stripes.
+_HATCH_PX = 3
+
+#: Share of the marker colour in a rejected point's colour (the rest is its own colour).
+_TINT = 0.6
 
 #: Horizontal field of view assumed when a stack says nothing of its camera (≈ a 50 mm lens on
 #: full frame would be 40°; phone-like 53° is a common middle ground).
@@ -155,6 +176,7 @@ def depth_picture(
     *,
     colormap: str,
     range_mm: tuple[float, float] | None,
+    rejected: np.ndarray | None = None,
     width: int = DISPLAY_WIDTH_PX,
 ) -> tuple[np.ndarray, tuple[float, float]]:
     """The panel's depth picture, with a colour bar labelled in mm, and the range it maps.
@@ -169,23 +191,59 @@ def depth_picture(
     depth_mm : H×W float32, NaN = unknown.
     colormap : one of :data:`modar.cloud.COLORMAPS`.
     range_mm : (near, far) mapped to the colormap's ends, or ``None`` for automatic.
+    rejected : H×W bool, optional: pixels to hatch (:func:`hatch_rejected`), sampled as the depth.
 
     Returns
     -------
-    picture : at most ``width`` wide, RGB uint8; black = rejected.
+    picture : at most ``width`` wide, RGB uint8; black = no depth; hatched = ``rejected``.
     range_mm : the range used (NaN when automatic and nothing is known).
     """
     vmin, vmax = (None, None) if range_mm is None else (float(min(range_mm)), float(max(range_mm)))
     size = _display_size(depth_mm.shape, width - _COLORBAR_PX)
-    small = (
-        cv2.resize(depth_mm, size, interpolation=cv2.INTER_NEAREST)
-        if size != depth_mm.shape[::-1]
-        else depth_mm
-    )
+    resize = size != depth_mm.shape[::-1]
+    small = cv2.resize(depth_mm, size, interpolation=cv2.INTER_NEAREST) if resize else depth_mm
     rgb, lo, hi = colorize_depth(small, vmin_mm=vmin, vmax_mm=vmax, colormap=colormap)
+    if rejected is not None:
+        mask = np.asarray(rejected, dtype=np.uint8)
+        # The same nearest-pixel grid as the depth: a stripe marks exactly the pixels shown.
+        mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST) if resize else mask
+        rgb = hatch_rejected(rgb, mask.astype(bool))
     if math.isfinite(lo) and math.isfinite(hi):
         rgb = depth_with_colorbar(rgb, lo, hi, colormap, bar_width=_COLORBAR_PX)
     return np.ascontiguousarray(rgb), (lo, hi)
+
+
+@functools.lru_cache(maxsize=8)
+def _hatch(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """The hatching's bands (uint8 1 on every other diagonal band) and a picture of the marker
+    colour, for one picture size (the panel's pictures keep one size: made once)."""
+    band = ((np.arange(h)[:, None] + np.arange(w)[None, :]) // _HATCH_PX % 2 == 0).astype(np.uint8)
+    marker = np.empty((h, w, 3), np.uint8)
+    marker[:] = REJECTED_RGB
+    return band, marker
+
+
+#: Per channel, a value's tinted value (cv2.LUT: one table look-up a pixel).
+_TINT_LUT = np.clip(
+    np.rint(np.arange(256.0)[:, None] * (1.0 - _TINT) + _TINT * np.array(REJECTED_RGB)), 0, 255
+).astype(np.uint8)[:, None, :]
+
+
+def hatch_rejected(rgb: np.ndarray, rejected: np.ndarray) -> np.ndarray:
+    """``rgb`` (H×W×3 uint8, changed in place and returned) with diagonal :data:`REJECTED_RGB`
+    stripes over the ``rejected`` pixels (H×W bool): a filled pixel keeps its colour between the
+    stripes, an unknown one stays black between them."""
+    band, marker = _hatch(*rejected.shape)
+    mask = cv2.bitwise_and(np.asarray(rejected, np.uint8), band)
+    return cv2.copyTo(marker, mask, rgb)
+
+
+def mark_rejected(colors: np.ndarray, rejected: np.ndarray) -> np.ndarray:
+    """A copy of the cloud's colour image (H×W gray or RGB; uint8, uint16 or float in [0, 1]) as
+    8-bit RGB, its ``rejected`` pixels tinted towards :data:`REJECTED_RGB`."""
+    out = to_display_rgb(colors, width=colors.shape[1])  # 8-bit RGB, same size
+    out = out.copy() if out is colors else out
+    return cv2.copyTo(cv2.LUT(out, _TINT_LUT), np.asarray(rejected, np.uint8), out)
 
 
 def depth_colors(

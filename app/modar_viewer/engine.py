@@ -25,6 +25,10 @@ peak model                  model keeps as many neighbours as it fits over
 threshold / fill            the selection and the fill (the peak fit is reused from the memo) +
                             cloud + pictures
 dense | sparse              cloud + pictures (both maps come from the same refine)
+mark rejected               the depth picture (hatching) + the cloud (its colours tinted)
+compare on                  the thesis' own sweep of the selected frames (once per selection;
+                            none when the method is the thesis), its stages, picture and cloud;
+                            off: nothing
 colormap / depth range      pictures (+ cloud colours when colouring by depth)
 max points / colour by      cloud + overhead picture
 point size                  nothing but the handle
@@ -65,10 +69,11 @@ from .params import (
     Params,
     PublishRecord,
     SourceInfo,
+    Tuning,
     View,
     default_params,
-    measure_fields,
-    method_fields,
+    switch_measure,
+    switch_method,
 )
 from .sources import SETTING_LABELS, Source, SweepCancelled, frame_settings, open_recorded
 from .viewpass import ViewPass, add_time, one_line
@@ -144,6 +149,7 @@ class Engine:
         self.memo = Memo()
         self._count_lock = threading.Lock()
         self._capture_error: str | None = None  # why the last capture failed, if it did
+        self._tuning: Tuning = {}  # the user's sigma / threshold per measure (survive a switch)
         # After a failed sweep the lens stays in standby until the lens setting is changed: the
         # live frame is not grabbed again at this setting (None: no hold).
         self._live_hold: float | None = None
@@ -242,15 +248,26 @@ class Engine:
             raise ValueError("nothing to export yet: no depth result")
         return compute.export_bytes(kind, view.result, view.K)
 
-    def select_method(self, name: str) -> None:
-        """Switch to the preset ``name`` (every method control takes the preset's value)."""
+    def select_method(self, name: str) -> str | None:
+        """Switch to the preset ``name``: every method control takes the preset's value, except a
+        sigma and threshold the user tuned for its measure (:func:`~.params.switch_method`).
+        Returns what the switch kept, restored or reset (also the status' message), or ``None``."""
         if name not in PRESETS:
             raise ValueError(f"unknown depth method {name!r}; known: {', '.join(PRESETS)}")
-        self.set(**method_fields(name))
+        return self._switch(switch_method, name)
 
-    def select_measure(self, kind: str) -> None:
-        """Switch the focus measure; sigma and threshold take its own values (their units change)."""
-        self.set(**measure_fields(kind, self.params.method))
+    def select_measure(self, kind: str) -> str | None:
+        """Switch the focus measure: sigma and threshold take its own values (their units change)
+        or the ones the user set under it before; returns the note as :meth:`select_method`."""
+        return self._switch(switch_measure, kind)
+
+    def _switch(self, how: Callable[[Params, Tuning, str], Any], target: str) -> str | None:
+        with self._cond:
+            changes, self._tuning, note = how(self._params, self._tuning, target)
+        self.set(**changes)
+        if note:  # after the parameters: the pass that answers them carries the message on
+            self._queue("message", lambda: self._set_message(note))
+        return note
 
     def start(self) -> Engine:
         if self._thread is None:
@@ -586,6 +603,7 @@ class Engine:
         _close_source(old)  # a live rig goes to standby: the viewer shows a recording now
         with self._cond:
             self._params = default_params(source)
+            self._tuning = {}  # another stack: tuned thresholds were the old one's
             self._bump_locked()
         self._new_stack(message=f"opened {source.name}")
 

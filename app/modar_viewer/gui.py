@@ -31,7 +31,14 @@ from . import compute
 from .engine import Engine
 from .files import DataDir, files_allowed
 from .params import MEASURE_CONTROLS, OUTPUTS, View, measure_controls
-from .texts import _curve_title, about_markdown, live_caption, status_markdown  # noqa: F401 (re-exported)
+from .texts import (  # noqa: F401 (re-exported)
+    _curve_title,
+    about_markdown,
+    compare_caption,
+    depth_legend,
+    live_caption,
+    status_markdown,
+)
 
 __all__ = ["ViewerGui", "serve", "wait_for", "status_markdown", "about_markdown", "live_caption"]
 
@@ -61,6 +68,7 @@ class ViewerGui:
         ] = []  # (client, title, text) of every notification, for tests and logs
         self._show_lock = threading.Lock()  # the worker, and once __init__, update the handles
         self._cloud: viser.PointCloudHandle | None = None
+        self._compare_cloud: viser.PointCloudHandle | None = None
         self._pick_nodes: list[Any] = []
         self._last_error: str | None = None
         self.downloads: list[tuple[str, int]] = []  # (file name, bytes) sent, for tests and logs
@@ -98,8 +106,11 @@ class ViewerGui:
         with self.images_panel.add_tab("Result", viser.Icon.PHOTO):
             gui.add_markdown("**All-in-focus composite**")
             self.composite = gui.add_image(blank, format="jpeg", jpeg_quality=88)
-            gui.add_markdown("**Depth map** (colour bar in mm; black = rejected)")
+            self.depth_legend = gui.add_markdown("**Depth map** (colour bar in mm)")
             self.depth = gui.add_image(blank, format="jpeg", jpeg_quality=92)
+            # The compare toggle's picture, under the method's (same width, same colour range).
+            self.compare_text = gui.add_markdown("", visible=False)
+            self.compare_depth = gui.add_image(blank, format="jpeg", jpeg_quality=92, visible=False)
             gui.add_markdown("**Overhead view** (top-down, far is up, grid in mm)")
             self.overhead = gui.add_image(blank, format="png")
         with self.images_panel.add_tab("Lens", viser.Icon.CAMERA):
@@ -229,6 +240,22 @@ class ViewerGui:
                 initial_value=p.output,
                 hint="dense: every pixel (filled) · sparse: the measured pixels only",
             )
+            self.mark_rejected = gui.add_checkbox(
+                "Mark rejected pixels",
+                p.mark_rejected,
+                hint="Hatch the pixels the threshold rejected on the depth map (magenta) and tint "
+                "them in the cloud — in dense output they are filled, so nothing else shows them",
+            )
+            self.compare = gui.add_checkbox(
+                "Compare with the thesis",
+                p.compare,
+                hint="The thesis method (Algorithm 1) on the same frames: its depth map under "
+                "this one, over the same colour range, and its cloud in "
+                f"{compute.COMPARE_COLOUR}",
+            )
+            self.show_compare_cloud = gui.add_checkbox(
+                "Show thesis cloud", True, hint=f"The compared cloud ({compute.COMPARE_COLOUR})"
+            )
         with gui.add_folder("Display"):
             gui.add_markdown(
                 "_3D view in metres, in the rig's camera frame: x right, y down, z forward._"
@@ -321,6 +348,13 @@ class ViewerGui:
         self.threshold.on_update(g(lambda _: e.set(threshold=float(self.threshold.value))))
         self.fill.on_update(g(lambda _: e.set(fill=self.fill.value)))
         self.output.on_update(g(lambda _: e.set(output=self.output.value)))
+        self.mark_rejected.on_update(
+            g(lambda _: e.set(mark_rejected=bool(self.mark_rejected.value)))
+        )
+        self.compare.on_update(g(lambda _: e.set(compare=bool(self.compare.value))))
+        self.show_compare_cloud.on_update(
+            g(lambda _: self._set_visible(self._compare_cloud, self.show_compare_cloud.value))
+        )
         self.colormap.on_update(g(lambda _: e.set(colormap=self.colormap.value)))
         self.depth_auto.on_update(g(self._on_depth_auto))
         self.depth_range.on_update(
@@ -396,16 +430,22 @@ class ViewerGui:
             on_error=self._tell(event.client),
         )
 
-    def _on_method(self, _: Any) -> None:
-        """A preset: every method control takes its value (their callbacks then change nothing)."""
-        self.engine.select_method(self.method.value)
+    def _on_method(self, event: Any) -> None:
+        """A preset: every method control takes its value (their callbacks then change nothing),
+        but a tuned sigma / threshold of its measure; the one who switched hears what changed."""
+        note = self.engine.select_method(self.method.value)
         self._sync_method_controls()
+        if note:
+            self._notify(getattr(event, "client", None), "Method", note, everyone=False)
 
-    def _on_measure(self, _: Any) -> None:
-        """Another measure brings its own sigma and threshold (their meaning and units change)."""
+    def _on_measure(self, event: Any) -> None:
+        """Another measure brings its own sigma and threshold (their meaning and units change),
+        or the ones set under it before."""
         if self.measure.value != self.engine.params.measure:
-            self.engine.select_measure(self.measure.value)
+            note = self.engine.select_measure(self.measure.value)
             self._sync_method_controls()
+            if note:
+                self._notify(getattr(event, "client", None), "Focus measure", note, everyone=False)
 
     def _sync_method_controls(self) -> None:
         """The method controls show the engine's values; sigma and threshold are labelled and
@@ -518,6 +558,15 @@ class ViewerGui:
                 self._show_cloud(view)
             elif "point_size_m" in changed and self._cloud is not None:
                 self._cloud.point_size = view.point_size_m
+            if "compare_image" in changed:
+                on = view.compare_image is not None
+                if on:
+                    self.compare_depth.image = view.compare_image
+                self.compare_text.visible = self.compare_depth.visible = on
+            if "compare_points_m" in changed:
+                self._show_compare_cloud(view)
+            elif "point_size_m" in changed and self._compare_cloud is not None:
+                self._compare_cloud.point_size = view.point_size_m
             if "curve" in changed:
                 self._show_curve(view)
             if "camera_pose" in changed and view.camera_pose is not None:
@@ -534,6 +583,13 @@ class ViewerGui:
                 message=self.files.public_text(view.status.message),
             )
             self.status.content = status_markdown(shown, view.source)
+            if view.status.method:  # the legend says what the status says
+                for handle, text in (
+                    (self.depth_legend, depth_legend(view.status)),
+                    (self.compare_text, compare_caption(view.status)),
+                ):
+                    if handle.content != text:  # one message only when it changes
+                        handle.content = text
         error = shown.error
         if (
             "status" in changed and error and error != self._last_error
@@ -595,6 +651,23 @@ class ViewerGui:
             precision="float16",
             visible=bool(self.show_cloud.value),
         )
+
+    def _show_compare_cloud(self, view: View) -> None:
+        """The compared method's cloud (one colour), or none (the compare toggle off)."""
+        if self._compare_cloud is not None:
+            self._compare_cloud.remove()
+            self._compare_cloud = None
+        if view.compare_points_m is not None:
+            self._compare_cloud = self.server.scene.add_point_cloud(
+                "/rig/compare_cloud",
+                view.compare_points_m,
+                compute.COMPARE_RGB,
+                point_size=view.point_size_m,
+                point_shape="rounded",
+                point_shading="flat",
+                precision="float16",
+                visible=bool(self.show_compare_cloud.value),
+            )
 
     def _show_curve(self, view: View) -> None:
         c = view.curve

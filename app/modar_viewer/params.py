@@ -41,6 +41,12 @@ __all__ = [
     "DEFAULT_METHOD",
     "MAX_CAPTURE_PLANES",
     "THRESHOLD_FIELDS",
+    "TUNED_FIELDS",
+    "Tuning",
+    "remember_tuning",
+    "switch_method",
+    "switch_measure",
+    "COMPARE_METHOD",
 ]
 
 ColorBy = Literal["image", "depth"]
@@ -50,6 +56,9 @@ OUTPUTS = ("dense", "sparse")
 
 #: The preset the viewer opens with.
 DEFAULT_METHOD = "default"
+
+#: The method the compare toggle shows beside the current one: Algorithm 1 as the thesis ran it.
+COMPARE_METHOD = "thesis"
 
 #: Most planes a capture may take (the planes slider's top for simulated and live rigs).
 MAX_CAPTURE_PLANES = 64
@@ -165,6 +174,8 @@ class Params:
     max_points: int = 200_000
     color_by: ColorBy = "image"
     pick_px: tuple[int, int] | None = None  # (u, v) pixel whose focus curve is shown
+    mark_rejected: bool = True  # hatch / tint the pixels the threshold rejected (before the fill)
+    compare: bool = False  # the COMPARE_METHOD's depth map and cloud beside the method's
 
 
 #: Controls that only change the selection of measured pixels (no focus measure, no running best).
@@ -197,6 +208,88 @@ def method_of(p: Params) -> Method:
         fill=dataclasses.replace(base.fill, kind=p.fill),
     )
     return m if m == base else dataclasses.replace(m, name=base.name + "*")
+
+
+#: The controls whose meaning (and units) depend on the focus measure: a method switch keeps the
+#: user's values for the measure they were set under.
+TUNED_FIELDS = ("sigma_px", "threshold")
+
+#: The user's tuned sigma / threshold per focus measure: kind → {field: value} (only the values
+#: that differ from the preset's own).
+Tuning = dict[str, dict[str, float]]
+
+
+def remember_tuning(p: Params, tuning: Tuning) -> Tuning:
+    """``tuning`` with ``p``'s sigma and threshold recorded for its measure where they differ from
+    its preset's own (where they equal it, a remembered value is forgotten: it is the preset's)."""
+    own = measure_fields(p.measure, p.method)
+    tuned = {f: float(getattr(p, f)) for f in TUNED_FIELDS if float(getattr(p, f)) != own[f]}
+    return {**tuning, p.measure: tuned}
+
+
+def _say(kind: str, fld: str, value: float) -> str:
+    """``"peak threshold 3 dB"``: a control's name (from its label) with its value and unit."""
+    ctl = measure_controls(kind)
+    label = ctl.sigma_label if fld == "sigma_px" else ctl.threshold_label
+    name, _, unit = label.partition(" (")
+    first = name.split()[0]
+    name = name[0].lower() + name[1:] if first[1:].islower() else name  # "LoG" stays "LoG"
+    return f"{name} {value:g} {unit.rstrip(')')}"
+
+
+def _carry(
+    p: Params, tuning: Tuning, target: dict[str, Any], whose: str
+) -> tuple[dict[str, Any], Tuning, list[str]]:
+    """``target`` (the Params values of a switch) with the user's tuned sigma / threshold of the
+    target measure applied; the remembered tuning; what the switch did with the tuned values."""
+    tuning = remember_tuning(p, tuning)
+    kind, notes = target["measure"], []
+    mine = tuning.get(kind, {})
+    changes = {**target, **mine}
+    if mine:
+        verb = "kept" if kind == p.measure else "restored"
+        notes.append(f"{verb} your " + " and ".join(_say(kind, f, v) for f, v in mine.items()))
+    left = tuning.get(p.measure, {}) if kind != p.measure else {}
+    if left:  # other units: they cannot carry over, and come back with their measure
+        own = " and ".join(_say(kind, f, changes[f]) for f in left if f not in mine)
+        yours = " and ".join(_say(p.measure, f, v) for f, v in left.items())
+        notes.append(
+            (f"{own} ({whose}); " if own else "")
+            + f"kept for the {p.measure} measure: your {yours}"
+        )
+    return changes, tuning, notes
+
+
+def switch_method(
+    p: Params, tuning: Tuning, name: str
+) -> tuple[dict[str, Any], Tuning, str | None]:
+    """What switching ``p`` to preset ``name`` sets: the preset's values, with the user's tuned
+    sigma and threshold of its measure kept (the same measure) or restored (set before, under this
+    measure). Returns the changes, the remembered tuning, and a note saying what was kept, restored
+    or reset (``None`` when no tuned value was involved)."""
+    target = method_fields(name)
+    changes, tuning, notes = _carry(p, tuning, target, "the preset's")
+    base = get_method(p.method)
+    reset = [
+        f"{label} {getattr(p, key)} → {target[key]}"
+        for key, label, own in (
+            ("peak", "peak model", base.peak.model),
+            ("fill", "fill", base.fill.kind),
+        )
+        if getattr(p, key) != own and getattr(p, key) != target[key]
+    ]
+    if reset:
+        notes.append(", ".join(reset) + " (the preset's)")
+    return changes, tuning, (f"{name}: " + "; ".join(notes)) if notes else None
+
+
+def switch_measure(
+    p: Params, tuning: Tuning, kind: str
+) -> tuple[dict[str, Any], Tuning, str | None]:
+    """What switching ``p``'s focus measure to ``kind`` sets: its own sigma and threshold (their
+    units change), or the ones the user set under it before; as :func:`switch_method`."""
+    changes, tuning, notes = _carry(p, tuning, measure_fields(kind, p.method), "the measure's own")
+    return changes, tuning, (f"{kind}: " + "; ".join(notes)) if notes else None
 
 
 def default_params(source: Source, method: str = DEFAULT_METHOD) -> Params:
@@ -265,8 +358,13 @@ class Status:
     fill_rate: float = float("nan")
     depth_range_mm: tuple[float, float] | None = None
     method: str = ""
-    output: str = "dense"
+    output: str = "dense"  # the output control
+    shows: str = "dense"  # what the picture and cloud show: "sparse" when the method fills nothing
+    fill: str = ""  # the method's FillConfig.kind
+    mark_rejected: bool = True  # the rejected pixels are hatched (picture) and tinted (cloud)
     measured_fill_rate: float = float("nan")  # measured (sparse) pixels, whatever the output
+    compare_method: str | None = None  # the method shown beside it (compare toggle), if any
+    compare_measured_rate: float = float("nan")  # … and its measured pixels
     n_points: int = 0
     preview: bool = False
     sweep_mm: tuple[float, float] | None = None
@@ -306,6 +404,11 @@ class View:
     overhead_image: np.ndarray | None = None
     curve: compute.FocusCurve | None = None
     camera_pose: tuple[np.ndarray, np.ndarray] | None = None  # (position, look_at), metres
+    # The compare toggle: COMPARE_METHOD's result on the same frames, its depth picture (same
+    # colour range) and its cloud (metres); None while the toggle is off.
+    compare_result: DepthResult | None = None
+    compare_image: np.ndarray | None = None
+    compare_points_m: np.ndarray | None = None
     status: Status = field(default_factory=Status)
 
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import math
 
+from modar.method import get_method
+
+from .compute import COMPARE_COLOUR
 from .params import SourceInfo, Status, View
 
 #: Stage timings shown in the status line, in pipeline order.
@@ -17,11 +20,63 @@ _STAGES = (
     ("refine_s", "refine"),
     ("cloud_s", "cloud"),
     ("pictures_s", "pictures"),
+    ("compare_s", "compare"),
 )
 
 
 def _fmt_s(seconds: float) -> str:
     return f"{seconds * 1000:.0f} ms" if seconds < 10 else f"{seconds:.1f} s"
+
+
+def _pct(rate: float) -> str:
+    return f"{100 * rate:.1f} %"
+
+
+def shows_text(status: Status) -> str:
+    """What the depth picture and the cloud show, and how the rejected pixels look in them: one
+    phrase for the status and the picture's legend (they must say the same thing)."""
+    rejected = (
+        _pct(1.0 - status.measured_fill_rate) if math.isfinite(status.measured_fill_rate) else "?"
+    )
+    if status.shows == "dense":
+        how = (
+            "hatched magenta on the map, tinted magenta in the cloud"
+            if status.mark_rejected
+            else "not marked (Mark rejected pixels is off)"
+        )
+        return f"dense: the {rejected} rejected are filled from measured neighbours, {how}"
+    why = ""
+    if status.output == "dense":
+        why = (
+            " (the method fills nothing)"
+            if status.fill == "none"
+            else " (the fill follows once the threshold stops)"
+        )
+    hatch = ", hatched magenta" if status.mark_rejected else ""
+    return f"measured pixels only{why}: the {rejected} rejected are black{hatch}, not in the cloud"
+
+
+def depth_legend(status: Status) -> str:
+    """The depth picture's caption: the colour bar and :func:`shows_text`."""
+    return "**Depth map** (colour bar in mm) · " + shows_text(status)
+
+
+def method_summary(name: str) -> str:
+    """A preset in a few words: ``"log measure, peak none, fill none"``."""
+    m = get_method(name)
+    return f"{m.measure.kind} measure, peak {m.peak.model}, fill {m.fill.kind}"
+
+
+def compare_caption(status: Status) -> str:
+    """The compared method's depth picture caption (empty while the compare toggle is off)."""
+    if not status.compare_method:
+        return ""
+    hatch = ", hatched" if status.mark_rejected else ""
+    return (
+        f"**{status.compare_method}** ({method_summary(status.compare_method)}) · measured "
+        f"{_pct(status.compare_measured_rate)}, the rest black{hatch} · the colour range above · "
+        f"its cloud in {COMPARE_COLOUR}"
+    )
 
 
 def status_markdown(status: Status, source: SourceInfo | None) -> str:
@@ -37,14 +92,18 @@ def status_markdown(status: Status, source: SourceInfo | None) -> str:
         points = f"{status.n_points:,}".replace(",", " ")  # thin grouping, no locale commas
         if status.method:
             measured = status.measured_fill_rate
-            lines.append(
-                f"method **{status.method}** · {status.output} output"
-                + (
-                    f" · measured {100 * measured:.1f} %"
-                    if status.output == "dense" and math.isfinite(measured)
-                    else ""
+            if math.isfinite(measured):
+                lines.append(
+                    f"method **{status.method}** · measured **{_pct(measured)}** "
+                    "(passed the threshold, before any fill)"
                 )
-            )
+            lines.append(f"shows {shows_text(status)}")
+            if status.compare_method:
+                lines.append(
+                    f"compare: **{status.compare_method}** measured "
+                    f"{_pct(status.compare_measured_rate)} (below the depth map; its cloud in "
+                    f"{COMPARE_COLOUR})"
+                )
         lines.append(
             f"**{status.n_used}** of {status.n_frames} frames · fill **{100 * status.fill_rate:.1f} %** · "
             f"depth **{depth}** · {points} points{' (preview)' if status.preview else ''}"

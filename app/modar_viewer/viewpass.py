@@ -21,13 +21,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from modar.focus import noise_sigma, to_gray
-from modar.method import Method, adapt_to_noise, make_measure
-from modar.pipeline import DepthResult, accumulator, measure_frame, refine
+from modar.method import Method, adapt_to_noise, get_method, make_measure
+from modar.pipeline import DepthResult, accumulator, measure_frame, refine, sweep
 from modar.stages import fit_peak
 from modar.sweep import FocusAccumulator, FocusState
 
 from . import compute
-from .params import OUTPUTS, Params, Status, measure_controls, method_of
+from .params import COMPARE_METHOD, OUTPUTS, Params, Status, measure_controls, method_of
 from .sources import Frame
 
 if TYPE_CHECKING:  # the engine runs the pass; the pass reads the engine's caches
@@ -43,7 +43,10 @@ __all__ = [
     "depth_picture",
     "depth_colors",
     "cloud",
+    "compare_cloud",
+    "cloud_colors",
     "known_range",
+    "shows",
 ]
 
 
@@ -64,10 +67,12 @@ class DepthConfig:
 
 @dataclass(frozen=True)
 class PictureConfig:
-    """The depth picture: a colormap and the range it spans (``None``: automatic)."""
+    """The depth picture: a colormap, the range it spans (``None``: automatic), and whether the
+    pixels the selection rejected are hatched."""
 
     colormap: str
     range_mm: tuple[float, float] | None
+    mark_rejected: bool = False
 
 
 @dataclass(frozen=True)
@@ -97,7 +102,10 @@ def depth_picture(
 ) -> tuple[np.ndarray, tuple[float, float]]:
     """The panel's depth picture with its colour bar, and the range it maps."""
     return compute.depth_picture(
-        result.depth_mm, colormap=config.colormap, range_mm=config.range_mm
+        result.depth_mm,
+        colormap=config.colormap,
+        range_mm=config.range_mm,
+        rejected=~result.valid if config.mark_rejected else None,
     )
 
 
@@ -106,6 +114,25 @@ def depth_colors(
 ) -> np.ndarray:
     """Full-size depth colours (to colour the cloud by depth) over the picture's range."""
     return compute.depth_colors(result.depth_mm, colormap=colormap, range_mm=picture[1])
+
+
+def cloud_colors(result: DepthResult, colors: np.ndarray | None, config: tuple) -> np.ndarray:
+    """The cloud's colour image (``colors``, else the composite) with the pixels the selection
+    rejected — here filled, so in the cloud — tinted (:func:`compute.mark_rejected`)."""
+    return compute.mark_rejected(result.composite if colors is None else colors, ~result.valid)
+
+
+def compare_cloud(result: DepthResult, config: CloudConfig) -> np.ndarray:
+    """The compared method's cloud: points in metres (one colour for all: the GUI's)."""
+    return compute.cloud_points(
+        result.depth_mm, np.array(config.K), None, max_points=config.max_points
+    )[1]
+
+
+def shows(result: DepthResult, output: str) -> str:
+    """What the picture and the cloud show: ``"dense"`` (the method filled the rejected pixels)
+    or ``"sparse"`` (the measured pixels only: the sparse output, or a method with no fill)."""
+    return "dense" if output == "dense" and result.method.fill.kind != "none" else "sparse"
 
 
 def cloud(result: DepthResult, colors: np.ndarray | None, config: CloudConfig) -> dict[str, Any]:
@@ -183,6 +210,7 @@ class ViewPass:
         K = e._K(stack)
         picture = self.pictures(state, result)
         self.cloud(result, picture, K)
+        self.compare(state, picture, K)
         self.offer("point_size", float(p.point_size_mm), point_size_m=float(p.point_size_mm) * 1e-3)
         self.curve(state, result)
         if e._published.get("pose") != sid and "cloud_points_m" in self.out:
@@ -351,7 +379,8 @@ class ViewPass:
             comp = self.stage("pictures_s", composite_picture, state, compute.DISPLAY_WIDTH_PX)
             self.offer("composite", self.memo.key(comp), composite_image=comp)
         rng = None if p.depth_auto else (float(p.depth_range_mm[0]), float(p.depth_range_mm[1]))
-        picture = self.stage("pictures_s", depth_picture, result, PictureConfig(p.colormap, rng))
+        config = PictureConfig(p.colormap, rng, bool(p.mark_rejected))
+        picture = self.stage("pictures_s", depth_picture, result, config)
         self.offer(
             "depth", self.memo.key(picture), depth_image=picture[0], depth_range_mm=picture[1]
         )
@@ -367,14 +396,74 @@ class ViewPass:
             if p.color_by == "depth"
             else None
         )
+        if p.mark_rejected and shows(result, p.output) == "dense" and not result.valid.all():
+            colors = self.stage("cloud_s", cloud_colors, result, colors, NO_SETTINGS)
         preview = e._burst and (time.perf_counter() - e._last_change_t) < e.settle_s
         base = (self.memo.key(result), self.memo.key(colors), int(p.max_points))
         on_show = e._published.get("cloud")
         if on_show is not None and on_show[0] == base and (preview or not on_show[1]):
             return  # what is shown is current (a preview stays until the control settles)
         n = min(int(p.max_points), e.preview_points) if preview else int(p.max_points)
-        config = CloudConfig(n, preview, tuple(tuple(float(x) for x in row) for row in K))
+        config = CloudConfig(n, preview, _k_tuple(K))
         self.offer("cloud", (base, preview), **self.stage("cloud_s", cloud, result, colors, config))
+
+    # ------------------------------------------------------------------ the compared method
+    def compare(
+        self, state: FocusState, picture: tuple[np.ndarray, tuple[float, float]], K: np.ndarray
+    ) -> None:
+        """While the compare toggle is on: :data:`COMPARE_METHOD`'s result on the same frames,
+        its depth picture over the same colour range as the method's, and its cloud; nothing is
+        computed while it is off."""
+        p = self.p
+        if not p.compare:
+            self.offer("compare", None, compare_result=None)
+            self.offer("compare_picture", None, compare_image=None)
+            self.offer("compare_cloud", None, compare_points_m=None)
+            return
+        m = get_method(COMPARE_METHOD)
+        result = self.stage(
+            "compare_s", self.refined, self.compare_state(m, state), DepthConfig(m, "dense")
+        )
+        self.offer("compare", self.memo.key(result), compare_result=result)
+        lo, hi = picture[1]
+        rng = (lo, hi) if np.isfinite(lo) and np.isfinite(hi) else None
+        config = PictureConfig(p.colormap, rng, bool(p.mark_rejected))
+        picture = self.stage("compare_s", depth_picture, result, config)
+        self.offer("compare_picture", self.memo.key(picture), compare_image=picture[0])
+        # Half the method's points: the browser draws both clouds. (Sent only when it changes:
+        # a threshold of the method changes the pictures' range, not the thesis' cloud.)
+        n = max(1, int(p.max_points) // 2)
+        points = self.stage("compare_s", compare_cloud, result, CloudConfig(n, False, _k_tuple(K)))
+        self.offer("compare_cloud", self.memo.key(points), compare_points_m=points)
+
+    def compare_state(self, m: Method, state: FocusState) -> FocusState:
+        """The compared method's sweep over this pass' frames: the method's own state when it
+        measures as ``m`` does, else one sweep of :func:`modar.pipeline.sweep` (cached per stack,
+        frames and measure; each frame's measure is not kept). The thesis measures the frames as
+        recorded (registration ``none``)."""
+        e, sel, stack = self.e, self.sel, self.stack
+        if m.measure.registration != "none":
+            raise ValueError(
+                f"compare: {m.name} registers its frames; the viewer compares raw frames only"
+            )
+        acc = accumulator(m, key=(e._stack_id, tuple(sel)))
+        if acc.key == state.key:
+            return state
+
+        def between_frames(done: int, total: int) -> None:
+            e._check(self.gen)  # a stale pass stops here (nothing is cached of it)
+
+        def run() -> FocusState:
+            busy = f"computing the {m.name} method to compare…"
+            e._publish({"status": dataclasses.replace(e.view.status, busy=busy)})
+            frames = (e._image(i, stack, self.timings) for i in sel)
+            distances = [float(stack.distances_mm[i]) for i in sel]
+            t = time.perf_counter()
+            s = sweep(frames, distances, m, key=(e._stack_id, tuple(sel)), progress=between_frames)
+            add_time(self.timings, "compare_s", t)
+            return s
+
+        return e._cached("compare_state", acc.key, run)
 
     def curve(self, state: FocusState, result: DepthResult) -> None:
         if self.p.pick_px is None:
@@ -408,6 +497,7 @@ class ViewPass:
         pts = self.out.get("cloud_points_m", e.view.cloud_points_m)
         d = self.stack.distances_mm[self.sel]
         timings = self.timings
+        compared = self.out.get("compare_result", e.view.compare_result) if self.p.compare else None
         if set(timings) <= {"total_s"} and e.view.status.timings_s:
             timings = e.view.status.timings_s  # nothing was recomputed: keep the last recompute's
         return Status(
@@ -417,13 +507,23 @@ class ViewPass:
             depth_range_mm=self.memo.run(known_range, result, NO_SETTINGS),
             method=result.method.name,
             output=self.p.output,
+            shows=shows(result, self.p.output),
+            fill=self.p.fill,
+            mark_rejected=bool(self.p.mark_rejected),
             measured_fill_rate=result.measured_rate,
+            compare_method=COMPARE_METHOD if compared is not None else None,
+            compare_measured_rate=compared.measured_rate if compared is not None else float("nan"),
             n_points=0 if pts is None else int(pts.shape[0]),
             preview=bool(self.out.get("cloud_preview", e.view.cloud_preview)),
             sweep_mm=(float(d.min()), float(d.max())),
             timings_s=timings,
             message=e.view.status.message,
         )
+
+
+def _k_tuple(K: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """``K`` as a hashable config field."""
+    return tuple(tuple(float(x) for x in row) for row in K)
 
 
 def add_time(timings: dict[str, float], key: str, t0: float) -> None:
