@@ -85,6 +85,8 @@ def cmd_depth(args: argparse.Namespace) -> int:
         files.update({"depth_dense.npy": "dense"} if which == "sparse" and fills else {})
     rng = (float(np.nanmin(depth)), float(np.nanmax(depth))) if np.isfinite(depth).any() else None
     fill = float(np.isfinite(depth).mean())
+    if rng is None:
+        notes.append("every focus curve was rejected (fill 0 %); lower the thresholds")
     summary: dict[str, Any] = {
         "modar_version": __version__,
         "stack": str(stack_path),
@@ -166,7 +168,9 @@ def cmd_depth(args: argparse.Namespace) -> int:
     for n in notes:
         print(f"note: {n}")
     print(
-        f"wrote {out}/: composite.png depth.png depth_color.png ({vmin:.0f}–{vmax:.0f} mm) {' '.join(files)} "
+        f"wrote {out}/: composite.png depth.png depth_color.png"
+        + (f" ({vmin:.0f}–{vmax:.0f} mm) " if rng else " (empty) ")
+        + f"{' '.join(files)} "
         "cloud.ply "
         "overhead.png summary.json"
     )

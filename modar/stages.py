@@ -342,12 +342,10 @@ def _weighted_median(
 def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> np.ndarray:
     """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured)."""
     index, composite = peak.index, state.composite
-    if config.kind == "none":
+    if config.kind == "none" or not valid.any():
+        # Nothing measured, nothing to fill from: the map says so (all NaN), as a method without a
+        # fill does; the caller reports the 0 % (the viewer shows every pixel as rejected).
         return np.where(valid, index, np.float32(np.nan)).astype(np.float32)
-    if not valid.any():
-        raise ValueError(
-            "fill: no pixel is measured (every focus curve was rejected); lower the thresholds"
-        )
     if composite is None:
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
     guide = guide_8bit(composite)

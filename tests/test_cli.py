@@ -122,6 +122,14 @@ def test_info_and_depth_on_a_small_stack(tmp_path, capsys, rng):
     )
     assert code == 0, out
     assert np.nanmedian(np.load(tmp_path / "thesis" / "depth.npy")) == 400.0
+    # A threshold no curve passes is a result, not a failure: an empty map and a note saying why.
+    code, out, _ = run(
+        ["depth", str(folder), "-o", str(tmp_path / "none"), "--min-peak-db", "200"], capsys
+    )
+    assert code == 0, out
+    assert "fill rate 0.0%" in out and "every focus curve was rejected" in out
+    assert "(empty)" in out and "nan" not in out
+    assert np.isnan(np.load(tmp_path / "none" / "depth.npy")).all()
 
 
 def test_depth_on_a_bad_stack_is_one_line_exit_2(tmp_path, capsys):

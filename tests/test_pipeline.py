@@ -368,7 +368,7 @@ def test_the_default_runs_on_tiny_frames(rng):
 
 def test_the_fill_reaches_pixels_far_from_any_measured_one():
     """Where no measured pixel is within the median's reach, the fill fills coarse to fine: one
-    measured pixel gives its plane to the whole map; none is an error that says what to do."""
+    measured pixel gives its plane to the whole map; none leaves the whole map unmeasured (NaN)."""
     h, w = 40, 60
     st = FocusState(
         best=np.ones((h, w), np.float32),
@@ -384,13 +384,10 @@ def test_the_fill_reaches_pixels_far_from_any_measured_one():
         st, Peak(index, np.zeros((h, w), np.float32)), valid, FillConfig("median", radius_px=3)
     )
     np.testing.assert_allclose(dense, 5.0, atol=1e-4)
-    with pytest.raises(ValueError, match="no pixel is measured"):
-        fill(
-            st,
-            Peak(index, np.zeros((h, w), np.float32)),
-            np.zeros((h, w), bool),
-            FillConfig("median"),
-        )
+    none = fill(
+        st, Peak(index, np.zeros((h, w), np.float32)), np.zeros((h, w), bool), FillConfig("median")
+    )
+    assert none.dtype == np.float32 and np.isnan(none).all()
 
 
 def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:

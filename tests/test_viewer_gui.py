@@ -325,6 +325,18 @@ def test_rejected_pixels_show_in_dense_output_and_the_legend_says_what_the_statu
     assert "not marked" in gui.depth_legend.content and "not marked" in gui.status.content
 
 
+def test_a_threshold_that_rejects_everything_shows_an_empty_map_not_an_error(viewer):
+    server, gui, engine = viewer
+    change(engine, gui.threshold, float(gui.threshold.max))  # no focus curve passes
+    v = engine.view
+    assert v.status.error is None
+    assert v.status.fill_rate == 0.0 and v.status.measured_fill_rate == 0.0
+    assert not v.result.valid.any() and np.isnan(v.result.depth_mm).all()
+    assert "0.0 %" in gui.status.content
+    change(engine, gui.threshold, 0.0)  # and back: the map returns
+    assert engine.view.status.fill_rate == 1.0 and engine.view.status.error is None
+
+
 def test_a_method_without_fill_says_measured_only_in_the_status_and_the_legend(viewer):
     server, gui, engine = viewer
     change(engine, gui.method, "thesis")
