@@ -12,11 +12,18 @@ import cv2
 import numpy as np
 import pytest
 
+from modar.optics import A25H0_DEFAULT, LiquidLens
 from modar.stack import load_stack
 from modar_viewer import compute
 from modar_viewer.engine import Engine
 from modar_viewer.params import default_params
-from modar_viewer.sources import Frame, RecordedSource, SimulatedSource, Source
+from modar_viewer.sources import (
+    Frame,
+    RecordedSource,
+    SimulatedSource,
+    Source,
+    finite_focus_limits,
+)
 from modar_viewer.testing import simulated_stack
 
 TIMEOUT_S = 60.0
@@ -113,6 +120,20 @@ def test_simulated_source_renders_at_the_lens_focus():
     assert frame.focus_distance_mm == pytest.approx(src.lens.focus_distance_mm(34.0))
     swept = src.sweep([33.0, 34.0, 35.0])
     assert len(swept) == 3 and src.stack is swept and swept.setting_kind == "volts"
+
+
+def test_the_simulated_rig_spans_only_volts_with_a_real_plane_in_focus():
+    lens = A25H0_DEFAULT  # −3 dpt focuses at infinity: 29.11 V; 24 V would be beyond it
+    assert finite_focus_limits(lens, (24.0, 70.0)) == (29.2, 70.0)
+    assert math.isfinite(lens.focus_distance_mm(29.2)) and math.isinf(lens.focus_distance_mm(29.1))
+    assert finite_focus_limits(lens, (30.0, 70.0)) == (30.0, 70.0)  # finite at both ends
+    assert finite_focus_limits(lens, (24.0, 29.0)) == (24.0, 29.0)  # never finite: left alone
+    falling = LiquidLens(volts_to_dpt=(13.0 + 24.0 * 18.0 / 46.0, -18.0 / 46.0))  # power falls
+    lo, hi = finite_focus_limits(falling, (24.0, 70.0))
+    assert lo == 24.0 and hi == pytest.approx(64.8) and math.isfinite(falling.focus_distance_mm(hi))
+    assert math.isinf(falling.focus_distance_mm(hi + 0.1))
+    src = SimulatedSource("thesis-scene", width=96, height=72, n_layers=12)
+    assert src.setting_limits == (29.2, 70.0) and src.rig.limits == (24.0, 70.0)
 
 
 # --------------------------------------------------------------------------- engine effects

@@ -39,6 +39,7 @@ __all__ = [
     "open_recorded",
     "open_live",
     "frame_settings",
+    "finite_focus_limits",
 ]
 
 SourceKind = Literal["recorded", "simulated", "live"]
@@ -505,3 +506,31 @@ class SimulatedSource(LiveSource):
             **rig_options,
         )
         super().__init__(rig, name=scene.name, simulated=True)
+        if self.lens is not None:
+            self.setting_limits = finite_focus_limits(self.lens, self.setting_limits)
+
+
+def finite_focus_limits(
+    lens: LiquidLens, limits: tuple[float, float], step: float = 0.1
+) -> tuple[float, float]:
+    """The part of ``limits`` (volts) where ``lens`` focuses at a finite distance.
+
+    The simulated lens below ~29.1 V focuses beyond infinity: the simulated scene is blurred
+    everywhere and the slider's caption can only say so, so the simulated rig's slider starts
+    where the focus is real. The end is the volts that focus at infinity, moved ``step`` inside
+    (the 0.1 V past it focuses ~29 m away on the default model). Limits that are finite at both
+    ends, or never, are returned as they are. (A real lens keeps its driver's limits.)
+    """
+    lo, hi = (float(v) for v in limits)
+    far = [math.isinf(lens.focus_distance_mm(v)) for v in (lo, hi)]
+    if far[0] == far[1]:
+        return lo, hi
+    try:
+        v_inf = lens.volts_for_distance(math.inf)
+    except ValueError:  # no root inside the model's drive range: leave the limits alone
+        return lo, hi
+    if far[0]:
+        lo = max(lo, round(math.floor(v_inf / step + 1.0 + 1e-9) * step, 9))
+    else:
+        hi = min(hi, round(math.ceil(v_inf / step - 1.0 - 1e-9) * step, 9))
+    return (lo, hi) if lo < hi else tuple(float(v) for v in limits)  # type: ignore[return-value]
