@@ -6,6 +6,7 @@ Every wait is bounded; no assertion is on wall time.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -14,8 +15,11 @@ import pytest
 
 from modar.stack import load_stack
 from modar_viewer.files import DataDir
+from modar_viewer.gui import PICTURES
+from modar_viewer.params import View
 from modar_viewer.sources import SimulatedSource
 from modar_viewer.testing import http_ok, published_after, running_viewer, simulated_stack, wait_for
+from modar_viewer.texts import live_caption, out_of_range
 
 TIMEOUT_S = 60.0
 
@@ -184,6 +188,7 @@ def test_a_bad_stack_path_is_told_to_the_one_who_asked_and_the_server_keeps_serv
 
 def test_clicking_the_cloud_shows_the_focus_curve(viewer):
     server, gui, engine = viewer
+    assert not gui.pixel_folder.visible  # it appears, above the lens controls, with a pick
     v = engine.view
     i = int(np.argmin(v.cloud_points_m[:, 2]))  # aim at the nearest point: nothing can hide it
     target = v.cloud_points_m[i].astype(float)
@@ -195,6 +200,7 @@ def test_clicking_the_cloud_shows_the_focus_curve(viewer):
     published_after(engine, rev, TIMEOUT_S)
     c = engine.view.curve
     assert c is not None and gui.curve.visible and "mm" in gui.curve.title
+    assert gui.pixel_folder.visible
     assert c.depth_mm == pytest.approx(target[2] * 1000, rel=1e-3)
     assert tuple(gui.pixel.value) == (c.u, c.v)
     assert len(gui.curve.data[0]) == engine.view.status.n_used
@@ -280,3 +286,105 @@ def test_a_stack_opens_with_its_own_point_size_and_overlay_scale(viewer):
     src = engine.view.source
     assert gui.frustum.scale == pytest.approx(src.distance_range_mm[0] / 6000.0)
     assert gui.point_size.value == engine.params.point_size_mm != 3.0
+
+
+def test_the_sweep_caption_gives_its_ends_and_what_they_select(viewer, stack):
+    server, gui, engine = viewer
+    lo, hi = stack.settings.min(), stack.settings.max()
+    d = stack.distances_mm
+    assert gui.sweep_line.content == (
+        f"**{lo:.2f}–{hi:.2f} V** · {d.min():.0f}–{d.max():.0f} mm · all 8 frames"
+    )
+    ends = (round(float(np.sort(stack.settings)[2]), 2), round(float(hi), 2))
+    change(engine, gui.sweep, ends)
+    n = engine.view.status.n_used
+    assert n < 8 and gui.sweep_line.content.startswith(f"**{ends[0]:.2f}–{ends[1]:.2f} V** · ")
+    assert gui.sweep_line.content.endswith(f" · {n} of 8 frames")
+
+
+def test_a_visitor_moving_the_lens_sees_its_frame_in_the_result_tab(viewer, stack):
+    server, gui, engine = viewer
+    assert gui.picture.value == PICTURES[0] and gui.composite.visible and not gui.frame.visible
+    change(engine, gui.setting, round(float(stack.settings[2]), 2))  # the server's own: no switch
+    assert gui.picture.value == PICTURES[0]
+    gui._on_setting(SimpleNamespace(client=object()))  # … a visitor's move shows the frame
+    assert gui.picture.value == PICTURES[1] and gui.frame.visible and gui.frame_text.visible
+    assert not gui.composite.visible and not gui.composite_text.visible
+    assert np.array_equal(gui.frame.image, gui.live.image)
+    assert gui.frame_text.content == f"**Frame** · {gui.live_line.content}"
+    assert "frame 3/8" in gui.frame_text.content
+    gui.picture.value = PICTURES[0]
+    assert gui.composite.visible and not gui.frame.visible
+
+
+class _Client:
+    """Stands for a browser tab: keeps the notifications it was sent, and which are on screen."""
+
+    def __init__(self) -> None:
+        self.sent: list[SimpleNamespace] = []
+
+    def add_notification(self, title, body, **_):
+        n = SimpleNamespace(title=title, body=body, shown=True)
+        n.remove = lambda: setattr(n, "shown", False)
+        self.sent.append(n)
+        return n
+
+    def shown(self) -> list[str]:
+        return [n.body for n in self.sent if n.shown]
+
+
+def test_a_typed_value_outside_a_control_is_refused_with_one_notification(viewer):
+    server, gui, engine = viewer
+    applied = []
+    box = SimpleNamespace(label="Planes", value=1, min=2, max=12)  # what a number box holds
+    checked = gui._in_range(box, lambda _: applied.append(box.value))
+    tab = _Client()
+    for typed in (1, 19):  # "1e9" typed: the box drops the e and sends 1, then 19
+        box.value = typed
+        checked(SimpleNamespace(client=tab))
+    assert applied == [] and all(n.title == "Not applied" for n in tab.sent)
+    [notice] = tab.shown()  # the second replaced the first
+    assert notice.startswith("Planes: 19 is outside 2 … 12, not applied")
+    box.value = 12  # leaving the box clamps it into the range: applied
+    checked(SimpleNamespace(client=tab))
+    assert applied == [12]
+    box.value = 40  # the server's own values are never refused
+    checked(SimpleNamespace(client=None))
+    assert applied == [12, 40] and len(tab.sent) == 2
+
+
+def test_out_of_range_checks_every_component_and_open_bounds():
+    assert out_of_range("Lens voltage (V)", 30.0, 24.0, 70.0) is None
+    assert out_of_range("Lens voltage (V)", 70.0 + 1e-12, 24.0, 70.0) is None  # float noise fits
+    text = out_of_range("Lens voltage (V)", 19.0, 24.0, 70.0)
+    assert text.startswith("Lens voltage (V): 19 is outside 24 … 70, not applied")
+    assert "1e9 arrives as 19" in text
+    assert out_of_range("Pixel (u, v)", (19.0, 200.0), (0.0, 0.0), (127.0, 95.0)).startswith(
+        "Pixel (u, v): 200 is outside 0 … 95"
+    )
+    assert out_of_range("Pixel (u, v)", (19.0, 200.0), None, None) is None
+    assert "-1 is below 0" in out_of_range("x", -1.0, 0.0, None)
+
+
+def test_the_simulated_lens_slider_starts_where_the_focus_is_finite():
+    src = SimulatedSource("thesis-scene", width=96, height=72, n_layers=12)
+    v_inf = src.lens.volts_for_distance(math.inf)  # ~29.1 V: below it, focus beyond infinity
+    with running_viewer(src) as (server, gui, engine):
+        assert v_inf < gui.setting.min < v_inf + 0.11 and gui.sweep.min == gui.setting.min
+        rev = engine.view.revision
+        gui.setting.value = gui.setting.min
+        published_after(engine, rev, TIMEOUT_S)
+        d = src.lens.focus_distance_mm(gui.setting.min)
+        assert math.isfinite(d) and f"in focus at **{d / 1000:.1f} m**" in gui.live_line.content
+
+
+def test_the_live_caption_says_what_a_focus_beyond_infinity_means(viewer):
+    from modar_viewer.sources import Frame
+
+    info = viewer[2].view.source
+    frame = Frame(np.zeros((2, 2, 3), np.uint8), math.inf, 25.0)
+    assert live_caption(View(live_frame=frame, source=info)) == (
+        "live frame · 25.00 V · focus **beyond infinity**: nothing in view is sharp"
+    )
+    far = dataclasses.replace(frame, focus_distance_mm=28_700.0)
+    assert "in focus at **28.7 m**" in live_caption(View(live_frame=far, source=info))

@@ -31,9 +31,24 @@ from . import compute
 from .engine import Engine
 from .files import DataDir, files_allowed
 from .params import MEASURE_CONTROLS, OUTPUTS, View, measure_controls
-from .texts import _curve_title, about_markdown, live_caption, status_markdown  # noqa: F401 (re-exported)
+from .texts import (  # noqa: F401 (_curve_title re-exported)
+    _curve_title,
+    about_markdown,
+    live_caption,
+    method_caption,
+    out_of_range,
+    status_markdown,
+    sweep_caption,
+)
 
 __all__ = ["ViewerGui", "serve", "wait_for", "status_markdown", "about_markdown", "live_caption"]
+
+#: Widths of the docked panels (CSS px): the 3D view between them stays the widest panel from a
+#: 1280 px wide window up (1280 − 320 − 340 = 620 px).
+IMAGES_WIDTH_PX = 320
+CONTROLS_WIDTH_PX = 340
+#: What the Result tab's first picture shows.
+PICTURES = ("all-in-focus composite", "frame at the lens setting")
 
 #: Colours of the 3D overlays (RGB).
 _FRUSTUM_RGB = (255, 200, 60)
@@ -63,6 +78,8 @@ class ViewerGui:
         self._cloud: viser.PointCloudHandle | None = None
         self._pick_nodes: list[Any] = []
         self._last_error: str | None = None
+        # Controls whose last typed value was out of range (by id) → the notification saying so.
+        self._refused: dict[int, Any] = {}
         self.downloads: list[tuple[str, int]] = []  # (file name, bytes) sent, for tests and logs
         self._configure_server()
         self._build_images()
@@ -88,16 +105,27 @@ class ViewerGui:
         s.initial_camera.near = 0.005
         s.initial_camera.far = 100.0
         s.gui.main_panel.dock_right()
-        s.gui.main_panel.set_width(340)
+        s.gui.main_panel.set_width(CONTROLS_WIDTH_PX)
 
     def _build_images(self) -> None:
-        """The left panel: result pictures (shown on first load) and the live lens view."""
+        """The left panel: result pictures (shown on first load) and the live lens view.
+
+        The Result tab opens with the status; its first picture is the composite or the frame the
+        lens slider selects (:attr:`picture`): moving the slider shows the frame, so its effect is
+        never on a hidden tab.
+        """
         gui = self.server.gui
         blank = np.zeros((8, 8, 3), np.uint8)
         self.images_panel = gui.add_panel()
         with self.images_panel.add_tab("Result", viser.Icon.PHOTO):
-            gui.add_markdown("**All-in-focus composite**")
+            # The status heads the results, not the controls: its lines come and go with each
+            # pass, and above the controls they moved the sliders under the visitor's pointer.
+            self.status = gui.add_markdown("⏳ starting…")
+            self.picture = gui.add_dropdown("Picture", PICTURES, initial_value=PICTURES[0])
+            self.composite_text = gui.add_markdown("**All-in-focus composite**")
             self.composite = gui.add_image(blank, format="jpeg", jpeg_quality=88)
+            self.frame_text = gui.add_markdown("**Frame**", visible=False)
+            self.frame = gui.add_image(blank, format="jpeg", jpeg_quality=88, visible=False)
             gui.add_markdown("**Depth map** (colour bar in mm; black = rejected)")
             self.depth = gui.add_image(blank, format="jpeg", jpeg_quality=92)
             gui.add_markdown("**Overhead view** (top-down, far is up, grid in mm)")
@@ -108,17 +136,16 @@ class ViewerGui:
             self.response_text = gui.add_markdown("**Focus response of this frame**")
             self.response = gui.add_image(blank, format="jpeg", jpeg_quality=88)
         self.images_panel.dock_left()
-        self.images_panel.set_width(500)
+        self.images_panel.set_width(IMAGES_WIDTH_PX)
 
     def _build_controls(self) -> None:
         gui, p = self.server.gui, self.engine.params
-        with gui.add_folder("About MODAR", expand_by_default=True):
+        # About starts collapsed: expanded, it filled the panel and pushed every control out of sight.
+        with gui.add_folder("About MODAR", expand_by_default=False):
             self.about = gui.add_markdown(about_markdown(None))
-        self.status = gui.add_markdown("⏳ starting…")
-        with gui.add_folder("Pixel", expand_by_default=True):
-            self.curve_hint = gui.add_markdown(
-                "_Click a point of the cloud to see its depth and focus curve._"
-            )
+        # The pixel's focus curve appears above the lens controls once a point is picked.
+        self.pixel_folder = gui.add_folder("Pixel", expand_by_default=True, visible=False)
+        with self.pixel_folder:
             self.curve = gui.add_uplot(
                 (
                     np.array([0.0, 1.0]),
@@ -159,28 +186,16 @@ class ViewerGui:
                 hint="Inspect a pixel of the frames by its column and row",
             )
         with gui.add_folder("Lens & sweep"):
-            self.setting = gui.add_slider(
-                "Lens (V)",
-                0.0,
-                1.0,
-                0.01,
-                0.5,
-                hint="Live / simulated: drives the lens (within its limits) and grabs a frame. "
-                "Recorded: shows the nearest frame.",
-            )
+            # No hint= on a slider: viser's tooltip reopens under a pointer resting on the slider
+            # after a drag (a range slider keeps it open during the drag) and covers the
+            # controls above it; the captions under the sliders say what the hints said.
+            self.setting = gui.add_slider("Lens (V)", 0.0, 1.0, 0.01, 0.5)
             self.live_line = gui.add_markdown("")
             self.sweep = gui.add_multi_slider(
-                "Sweep (V)",
-                0.0,
-                1.0,
-                0.01,
-                (0.0, 1.0),
-                min_range=0.01,
-                hint="Recorded: the frames used. Live / simulated: what the next sweep captures.",
+                "Sweep (V)", 0.0, 1.0, 0.01, (0.0, 1.0), min_range=0.01
             )
-            self.planes = gui.add_slider(
-                "Planes", 2, 64, 1, int(p.planes), hint="At most this many planes from the range"
-            )
+            self.sweep_line = gui.add_markdown("")
+            self.planes = gui.add_slider("Planes", 2, 64, 1, int(p.planes))
             self.capture = gui.add_button("Capture sweep", icon=viser.Icon.CAMERA, visible=False)
         with gui.add_folder("Depth from focus"):
             ctl = measure_controls(p.measure)
@@ -198,24 +213,16 @@ class ViewerGui:
                 hint="log: |Laplacian of Gaussian| per pixel (the thesis) · "
                 "laplacian-energy: the squared Laplacian over a Gaussian window",
             )
-            self.sigma = gui.add_slider(
-                ctl.sigma_label,
-                *ctl.sigma_range,
-                float(p.sigma_px),
-                hint="The LoG's Gaussian, or the window of the Laplacian's energy",
+            self.sigma = gui.add_slider(ctl.sigma_label, *ctl.sigma_range, float(p.sigma_px))
+            self.threshold = gui.add_slider(
+                ctl.threshold_label, *ctl.threshold_range, float(p.threshold)
             )
+            self.method_line = gui.add_markdown(method_caption(p.measure))
             self.peak = gui.add_dropdown(
                 "Peak model",
                 PEAK_MODELS,
                 initial_value=p.peak,
                 hint="Sub-plane peak of each pixel's focus curve (none: the winning plane)",
-            )
-            self.threshold = gui.add_slider(
-                ctl.threshold_label,
-                *ctl.threshold_range,
-                float(p.threshold),
-                hint="Pixels below it are not measured: the best response in gray "
-                "levels (LoG), or the peak over the focus curve's mean in dB",
             )
             self.fill = gui.add_dropdown(
                 "Fill",
@@ -231,7 +238,8 @@ class ViewerGui:
             )
         with gui.add_folder("Display"):
             gui.add_markdown(
-                "_3D view in metres, in the rig's camera frame: x right, y down, z forward._"
+                "_3D view in metres, in the rig's camera frame: x right, y down, z forward. "
+                "Click a point of the cloud to see its depth and focus curve._"
             )
             self.colormap = gui.add_dropdown("Colormap", COLORMAPS, initial_value=p.colormap)
             self.depth_auto = gui.add_checkbox(
@@ -303,8 +311,9 @@ class ViewerGui:
 
         Every callback is guarded: an exception becomes a notification to whoever clicked.
         """
-        e, g = self.engine, self._guard
-        self.setting.on_update(g(lambda _: e.set(setting=float(self.setting.value))))
+        e, g, r = self.engine, self._guard, self._in_range
+        self.setting.on_update(g(r(self.setting, self._on_setting)))
+        self.picture.on_update(g(lambda _: self._show_picture()))
         self.sweep.on_update(
             g(
                 lambda _: e.set(
@@ -312,13 +321,15 @@ class ViewerGui:
                 )
             )
         )
-        self.planes.on_update(g(lambda _: e.set(planes=int(self.planes.value))))
+        self.planes.on_update(g(r(self.planes, lambda _: e.set(planes=int(self.planes.value)))))
         self.capture.on_click(g(lambda _: e.capture()))
         self.method.on_update(g(self._on_method))
         self.measure.on_update(g(self._on_measure))
-        self.sigma.on_update(g(lambda _: e.set(sigma_px=float(self.sigma.value))))
+        self.sigma.on_update(g(r(self.sigma, lambda _: e.set(sigma_px=float(self.sigma.value)))))
         self.peak.on_update(g(lambda _: e.set(peak=self.peak.value)))
-        self.threshold.on_update(g(lambda _: e.set(threshold=float(self.threshold.value))))
+        self.threshold.on_update(
+            g(r(self.threshold, lambda _: e.set(threshold=float(self.threshold.value))))
+        )
         self.fill.on_update(g(lambda _: e.set(fill=self.fill.value)))
         self.output.on_update(g(lambda _: e.set(output=self.output.value)))
         self.colormap.on_update(g(lambda _: e.set(colormap=self.colormap.value)))
@@ -326,11 +337,20 @@ class ViewerGui:
         self.depth_range.on_update(
             g(lambda _: e.set(depth_range_mm=tuple(float(v) for v in self.depth_range.value)))
         )
-        self.point_size.on_update(g(lambda _: e.set(point_size_mm=float(self.point_size.value))))
-        self.max_points.on_update(g(lambda _: e.set(max_points=int(self.max_points.value))))
+        self.point_size.on_update(
+            g(r(self.point_size, lambda _: e.set(point_size_mm=float(self.point_size.value))))
+        )
+        self.max_points.on_update(
+            g(r(self.max_points, lambda _: e.set(max_points=int(self.max_points.value))))
+        )
         self.color_by.on_update(g(lambda _: e.set(color_by=self.color_by.value)))
         self.pixel.on_update(
-            g(lambda _: e.set(pick_px=(int(self.pixel.value[0]), int(self.pixel.value[1]))))
+            g(
+                r(
+                    self.pixel,
+                    lambda _: e.set(pick_px=(int(self.pixel.value[0]), int(self.pixel.value[1]))),
+                )
+            )
         )
         self.show_cloud.on_update(
             g(lambda _: self._set_visible(self._cloud, self.show_cloud.value))
@@ -396,6 +416,56 @@ class ViewerGui:
             on_error=self._tell(event.client),
         )
 
+    def _in_range(self, handle: Any, fn: Callable[[Any], None]) -> Callable[[Any], None]:
+        """Wrap the callback of a control with a number box: a typed value outside the control's
+        range is not applied, and the visitor who typed it is told (one notification per control
+        on screen: each refused keystroke replaces the last one's).
+
+        viser's number boxes (Mantine's NumberInput) send every keystroke and drop what is not a
+        digit, a sign or a decimal point — ``1e9`` arrives as 1, then 19 — and clamp into the range
+        only when the box loses focus. Values the server assigns itself pass unchecked.
+        """
+
+        def checked(event: Any) -> None:
+            client = getattr(event, "client", None)
+            refusal = out_of_range(handle.label, handle.value, handle.min, handle.max)
+            if client is None or refusal is None:
+                self._refused.pop(id(handle), None)  # the last notice closes by itself
+                fn(event)
+                return
+            last = self._refused.pop(id(handle), None)
+            if last is not None:
+                try:
+                    last.remove()
+                except Exception:  # the tab went away meanwhile
+                    pass
+            self._refused[id(handle)] = self._notify(
+                client, "Not applied", refusal, error=True, everyone=False
+            )
+
+        return checked
+
+    def _on_setting(self, event: Any) -> None:
+        """The lens slider: the engine frames the setting; a visitor's move shows that frame."""
+        self.engine.set(setting=float(self.setting.value))
+        if getattr(event, "client", None) is not None and self.picture.value != PICTURES[1]:
+            self.picture.value = PICTURES[1]  # its callback shows the frame
+
+    def _show_picture(self) -> None:
+        """The Result tab's first picture: the composite, or the frame at the lens setting."""
+        frame = self.picture.value == PICTURES[1]
+        view = self.engine.view
+        with self._show_lock, self.server.atomic():
+            if frame and view.live_image is not None:
+                self.frame.image = view.live_image
+            for handle, visible in (
+                (self.composite_text, not frame),
+                (self.composite, not frame),
+                (self.frame_text, frame),
+                (self.frame, frame),
+            ):
+                handle.visible = visible
+
     def _on_method(self, _: Any) -> None:
         """A preset: every method control takes its value (their callbacks then change nothing)."""
         self.engine.select_method(self.method.value)
@@ -418,6 +488,7 @@ class ViewerGui:
         ):
             handle.label, handle.min, handle.max, handle.step = label, lo, hi, step
             handle.precision = len(f"{step:g}".partition(".")[2])
+        self.method_line.content = method_caption(p.measure)
         for handle, key in (
             (self.measure, "measure"),
             (self.sigma, "sigma_px"),
@@ -453,21 +524,24 @@ class ViewerGui:
         error: bool = False,
         auto_close_s: float | None = 6.0,
         everyone: bool = True,
-    ) -> None:
-        """A notification to ``client``, or (``client`` None and ``everyone``) to every visitor."""
+    ) -> Any:
+        """A notification to ``client``, or (``client`` None and ``everyone``) to every visitor;
+        returns the last one's handle (None if none was sent)."""
         self.notices.append((client, title, body))
         clients = (
             [client]
             if client is not None
             else (list(self.server.get_clients().values()) if everyone else [])
         )
+        sent = None
         for c in clients:
             try:
-                c.add_notification(
+                sent = c.add_notification(
                     title, body, auto_close_seconds=auto_close_s, color="red" if error else None
                 )
             except Exception:  # a tab closing under us is not an error
                 pass
+        return sent
 
     @staticmethod
     def _set_visible(handle: Any, visible: bool) -> None:
@@ -497,7 +571,10 @@ class ViewerGui:
                 self._show_source(view)
             if "live_image" in changed:
                 self.live.image = view.live_image
+                if self.frame.visible:  # sent when it is shown (see _show_picture)
+                    self.frame.image = view.live_image
                 self.live_text.content = f"**Live frame** · {live_caption(view)}"
+                self.frame_text.content = f"**Frame** · {live_caption(view)}"
                 self.live_line.content = live_caption(view)
                 self.frustum.image = compute.to_display_rgb(view.live_frame.image, width=200)
             if "live_response_image" in changed:
@@ -522,6 +599,9 @@ class ViewerGui:
                 self._show_curve(view)
             if "camera_pose" in changed and view.camera_pose is not None:
                 self._show_pose(view)
+            caption = sweep_caption(view)
+            if caption != self.sweep_line.content:
+                self.sweep_line.content = caption
             if ("params" in changed or "source" in changed) and view.params is not None:
                 p = view.params
                 self.about.content = about_markdown(
@@ -603,7 +683,7 @@ class ViewerGui:
         self._pick_nodes = []
         if c is None:
             self.curve.visible = False
-            self.curve_hint.visible = True
+            self.pixel_folder.visible = False
             return
         winner = np.full(c.response.shape, np.nan)
         winner[c.winner] = c.response[c.winner]
@@ -621,7 +701,7 @@ class ViewerGui:
         }
         self.curve.title = _curve_title(view)
         self.curve.visible = True
-        self.curve_hint.visible = False
+        self.pixel_folder.visible = True
         self.pixel.value = (float(c.u), float(c.v))
         if math.isfinite(c.depth_mm) and view.K is not None:
             K = view.K

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from .params import SourceInfo, Status, View
 
@@ -103,6 +104,21 @@ def about_markdown(
     return text + "\n**Rig:** " + " · ".join(optics) + f"  \n_{source.kind} · {source.name}_"
 
 
+def distance_text(d_mm: float) -> str:
+    """A focus distance as people read it: mm up to 10 m, metres beyond, ∞ at infinity."""
+    if math.isinf(d_mm):
+        return "∞"
+    return f"{d_mm:.0f} mm" if d_mm < 10_000 else f"{d_mm / 1000:.1f} m"
+
+
+def distance_span(a_mm: float, b_mm: float) -> str:
+    """Two distances, the unit once when both are in mm: ``311–1204 mm``."""
+    a, b = distance_text(a_mm), distance_text(b_mm)
+    if a.endswith(" mm") and b.endswith(" mm"):
+        return f"{a[:-3]}–{b}"
+    return f"{a} – {b}"
+
+
 def live_caption(view: View) -> str:
     """One line under the live frame: which frame, which setting, where the focus is."""
     frame, src = view.live_frame, view.source
@@ -113,11 +129,69 @@ def live_caption(view: View) -> str:
     if math.isnan(d):
         where = "focus distance unknown (no calibration)"
     elif math.isinf(d):
-        where = "in focus **beyond infinity**"
+        # The lens is weaker than infinity needs (a live lens may be driven there): no real
+        # object distance is imaged sharply.
+        where = "focus **beyond infinity**: nothing in view is sharp"
     else:
-        where = f"in focus at **{d:.0f} mm**"
+        where = f"in focus at **{distance_text(d)}**"
     value = f"{frame.setting:.2f}" if src.setting_unit in ("V", "dpt") else f"{frame.setting:g}"
     return f"{which} · {value} {src.setting_unit} · {where}"
+
+
+def sweep_caption(view: View) -> str:
+    """One line under the sweep slider: its two ends (the slider shows only its range's), what
+    they focus at, and what they select (recorded) or capture next (a rig)."""
+    p, src = view.params, view.source
+    if p is None or src is None:
+        return ""
+    lo, hi = sorted((p.sweep_lo, p.sweep_hi))
+    digits = 2 if src.setting_unit in ("V", "dpt") else 0
+    ends = f"**{lo:.{digits}f}–{hi:.{digits}f} {src.setting_unit}**"
+    if not src.can_capture:
+        mm = view.status.sweep_mm
+        reach = f" · {distance_span(*mm)}" if mm else ""
+        n, total = view.status.n_used, src.n_frames
+        return f"{ends}{reach} · " + (f"all {n} frames" if n == total else f"{n} of {total} frames")
+    reach = ""
+    if src.lens is not None:
+        d = sorted(src.lens.focus_distance_mm(v) for v in (lo, hi))
+        reach = f" · {distance_span(*d)}"
+    return f"next capture {ends}{reach} · {p.planes} planes"
+
+
+def method_caption(measure: str) -> str:
+    """What the sigma and threshold sliders set for ``measure`` (a caption, not a tooltip)."""
+    if measure == "log":
+        return (
+            "_Sigma: the LoG's Gaussian. Threshold: a pixel's best response (gray levels); "
+            "below it the pixel is not measured._"
+        )
+    return (
+        "_Sigma: the Laplacian energy's window. Threshold: a pixel's focus peak over its "
+        "curve's mean (dB); below it the pixel is not measured._"
+    )
+
+
+def out_of_range(label: str, value: Any, lo: Any, hi: Any) -> str | None:
+    """Why a typed ``value`` is refused by a control spanning ``lo`` … ``hi`` (None: it fits).
+
+    Vectors (a pixel's u, v) are checked per component; a bound of None is no bound.
+    """
+    values, los, his = (v if isinstance(v, (tuple, list)) else (v,) for v in (value, lo, hi))
+    for k, v in enumerate(values):
+        a = los[k] if lo is not None else None
+        b = his[k] if hi is not None else None
+        if (a is None or v >= a - 1e-9) and (b is None or v <= b + 1e-9):
+            continue
+        if a is not None and b is not None:
+            span = f"outside {a:g} … {b:g}"
+        else:
+            span = f"below {a:g}" if a is not None else f"above {b:g}"
+        return (
+            f"{label}: {v:g} is {span}, not applied; leaving the box sets the nearest end. "
+            "Number boxes drop letters: 1e9 arrives as 19."
+        )
+    return None
 
 
 def _curve_title(view: View) -> str:
