@@ -273,7 +273,7 @@ def test_the_3d_overlays_and_points_scale_with_the_scene():
     from modar_viewer.compute import point_footprint_mm, scene_scale_m
 
     # A PCB 100 mm away and a room 5 m away: the rig's overlays in proportion to each.
-    assert scene_scale_m((100.0, 150.0)) == pytest.approx(100.0 / 6000.0)
+    assert scene_scale_m((100.0, 150.0)) == pytest.approx(100.0 / 15000.0)
     assert scene_scale_m((5000.0, 8000.0)) == pytest.approx(50 * scene_scale_m((100.0, 150.0)))
     # A point covers its pixel at the middle distance (3 MP, 53° field, 200 000 points → stride 4).
     small = point_footprint_mm((100.0, 150.0), math.radians(53), (2048, 1536), 200_000)
@@ -284,7 +284,7 @@ def test_the_3d_overlays_and_points_scale_with_the_scene():
 def test_a_stack_opens_with_its_own_point_size_and_overlay_scale(viewer):
     server, gui, engine = viewer
     src = engine.view.source
-    assert gui.frustum.scale == pytest.approx(src.distance_range_mm[0] / 6000.0)
+    assert gui.frustum.scale == pytest.approx(src.distance_range_mm[0] / 15000.0)
     assert gui.point_size.value == engine.params.point_size_mm != 3.0
 
 

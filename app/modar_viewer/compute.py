@@ -274,11 +274,14 @@ def cloud_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Back-project depth to a cloud: points in mm, the same in metres (float32), colours.
 
-    A preview (while a slider is being dragged) takes evenly spaced pixels, which is ~4× faster
-    than the seeded random subset of the full cloud (random avoids moiré on the settled view).
+    Decimated on a regular grid first (every ``stride``-th row and column, so the points tile the
+    surface: :func:`point_footprint_mm` sizes them to cover their cell, and a random subset of the
+    same count would leave a third of the surface uncovered), then evenly spaced to the cap.
+    A preview (while a slider is being dragged) does the same; its cap is lower.
     """
+    stride = max(1, math.ceil(math.sqrt(depth_mm.size / max_points))) if max_points else 1
     pts_mm, col = points_from_depth(
-        depth_mm, K, colors=colors, max_points=max_points, seed=None if preview else 0
+        depth_mm, K, colors=colors, stride=stride, max_points=max_points, seed=None
     )
     if col is None:
         col = np.full((pts_mm.shape[0], 3), 200, np.uint8)
@@ -423,10 +426,10 @@ def camera_pose_for(points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scene_scale_m(distance_range_mm: tuple[float, float]) -> float:
-    """The size of the 3D overlays (camera frustum, axes): a sixth of the nearest focus distance,
+    """The size of the 3D overlays (camera frustum, axes): a fifteenth of the nearest focus distance,
     so a PCB 100 mm away and a room 5 m away both open with the rig in proportion."""
     near = float(distance_range_mm[0])
-    return max(0.002, (near if math.isfinite(near) and near > 0 else 300.0) / 6000.0)
+    return max(0.002, (near if math.isfinite(near) and near > 0 else 300.0) / 15000.0)
 
 
 def point_footprint_mm(

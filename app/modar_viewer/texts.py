@@ -39,6 +39,8 @@ def shows_text(status: Status) -> str:
     rejected = (
         _pct(1.0 - status.measured_fill_rate) if math.isfinite(status.measured_fill_rate) else "?"
     )
+    if status.shows == "dense" and status.measured_fill_rate == 1.0:
+        return "dense: every pixel passed the threshold, none is filled"
     if status.shows == "dense":
         how = (
             "hatched magenta on the map, tinted magenta in the cloud"
