@@ -142,3 +142,38 @@ def test_the_page_shows_controls_and_follows_the_threshold(tmp_path):
             print(f"\nmodar-viewer screenshot: {shot}")
         finally:
             browser.close()
+
+
+def test_the_browser_latency_probe_sees_the_mouse_up_the_update_and_its_paint():
+    """bench_browser's clock (RESULTS-viewer.md): one click on the threshold's track is seen as a
+    mouse-up, then the update it causes arrives as a message batch, then a paint or a picture load
+    follows it; the server's part is inside the browser's span. Order only, no wall-clock bound."""
+    pytest.importorskip("playwright.sync_api")
+    import importlib.util
+
+    from playwright.sync_api import sync_playwright
+
+    path = Path(__file__).resolve().parent / "benchmarks" / "bench_browser.py"
+    spec = importlib.util.spec_from_file_location("bench_browser", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+
+    stack = simulated_stack(width=128, height=96, n_planes=12)
+    with running_viewer(stack) as (server, gui, engine), sync_playwright() as p:
+        browser, page = bench.launch(p, 1280, 720)
+        try:
+            page.goto(f"http://127.0.0.1:{server.get_port()}/")
+            page.locator("canvas").first.wait_for()
+            assert engine.wait_idle(30)
+            before = engine.params.threshold
+            total, server_s = bench.latency(
+                page, engine, lambda: bench.click_slider(page, gui.threshold.label, 0.3)
+            )
+            assert engine.params.threshold != before
+            probe = bench.read_probe(page)
+            up = probe["ups"][-1]
+            first_batch = min(t for t in probe["batches"] if t > up)
+            assert max(probe["paints"] + probe["loads"]) > first_batch > up
+            assert 0 < server_s < total
+        finally:
+            browser.close()

@@ -286,6 +286,8 @@ def test_a_stack_opens_with_its_own_point_size_and_overlay_scale(viewer):
     src = engine.view.source
     assert gui.frustum.scale == pytest.approx(src.distance_range_mm[0] / 15000.0)
     assert gui.point_size.value == engine.params.point_size_mm != 3.0
+    # The slider spans up to ten footprints (at least 2 mm): the useful sizes fill its track.
+    assert gui.point_size.max == max(2.0, math.ceil(10 * gui.point_size.value))
 
 
 # --------------------------------------------------------------------------- issue 16: thresholds

@@ -709,7 +709,10 @@ class ViewerGui:
         scale = compute.scene_scale_m(src.distance_range_mm)
         self.frustum.scale = scale
         self.rig.axes_length, self.rig.axes_radius = 0.8 * scale, 0.03 * scale
-        self.point_size.value = float(p.point_size_mm)  # the new stack's pixel footprint
+        # The new stack's pixel footprint, on a slider that spans what is useful around it (up to
+        # ten footprints: bigger points only blur, and cost a software renderer dearly).
+        self.point_size.max = max(2.0, math.ceil(10.0 * float(p.point_size_mm)))
+        self.point_size.value = float(p.point_size_mm)
         self.pixel.max = (float(src.width - 1), float(src.height - 1))
         self.pixel.min = (0.0, 0.0)
 

@@ -118,8 +118,9 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
     return False
 
 
-def latency(page: Any, engine: Any, act: Callable[[], None]) -> float:
-    """Seconds from the mouse-up of ``act`` to the final paint or picture load it caused."""
+def latency(page: Any, engine: Any, act: Callable[[], None]) -> tuple[float, float]:
+    """Seconds from the mouse-up of ``act`` to the final paint or picture load it caused, and
+    the server's share: from the change reaching the engine to its last publish."""
     quiet(page)
     reset_probe(page)
     rev = engine.view.revision
@@ -138,12 +139,15 @@ def latency(page: Any, engine: Any, act: Callable[[], None]) -> float:
     if not after:
         raise RuntimeError("no update reached the page after the mouse-up")
     last = max(t for t in probe["paints"] + probe["loads"] if t > up)
-    return (last - up) / 1000.0
+    answers = [r for r in list(engine.publish_log) if r.revision > rev]
+    server = max(r.done_t for r in answers) - min(r.change_t for r in answers)
+    return (last - up) / 1000.0, server
 
 
 def control_for(page: Any, label: str) -> Any:
     """The element viser ties to the label ``label`` (by the label's ``for`` id)."""
-    target = page.get_by_text(label, exact=True).first.get_attribute("for")
+    # the <label> itself: a notification may carry the same words (the method switch's does)
+    target = page.locator("label").filter(has_text=label).first.get_attribute("for")
     return page.locator(f"[id='{target}']")
 
 
@@ -179,7 +183,7 @@ def controls(gui: Any, repeats: int) -> list[tuple[str, str, Callable[[Any, int]
             "Colormap",
             lambda page, i: pick_option(page, "Colormap", colormaps[i % len(colormaps)]),
         ),
-        ("point size", gui.point_size.label, slider(gui.point_size.label, 0.15, 0.45)),
+        ("point size", gui.point_size.label, slider(gui.point_size.label, 0.05, 0.2)),
         ("lens setting", gui.setting.label, slider(gui.setting.label, 0.2, 0.8)),
         ("sigma", gui.sigma.label, slider(gui.sigma.label, 0.25, 0.6)),
         (
@@ -190,13 +194,15 @@ def controls(gui: Any, repeats: int) -> list[tuple[str, str, Callable[[Any, int]
     ]
 
 
-def bench(stack: Any, repeats: int, width: int, height: int) -> dict[str, list[float]]:
-    """Latencies (s) per control on ``stack`` in a page of ``width``×``height``."""
+def bench(
+    stack: Any, repeats: int, width: int, height: int, only: list[str] | None = None
+) -> dict[str, list[tuple[float, float]]]:
+    """(browser, server) latencies (s) per control on ``stack`` in a page of ``width``×``height``."""
     from playwright.sync_api import sync_playwright
 
     from modar_viewer.testing import running_viewer
 
-    out: dict[str, list[float]] = {}
+    out: dict[str, list[tuple[float, float]]] = {}
     with running_viewer(stack, timeout=300) as (server, gui, engine), sync_playwright() as p:
         browser, page = launch(p, width, height)
         try:
@@ -205,13 +211,17 @@ def bench(stack: Any, repeats: int, width: int, height: int) -> dict[str, list[f
             engine.wait_idle(120)
             quiet(page, quiet_ms=1500)
             for name, _label, act in controls(gui, repeats):
+                if only and name not in only:
+                    continue
                 times = []
                 for i in range(repeats):
                     times.append(latency(page, engine, functools.partial(act, page, i)))
                 out[name] = times
+                browser_s = [t[0] for t in times]
                 print(
-                    f"  {name:14s} median {1000 * statistics.median(times):7.0f} ms "
-                    f"(min {1000 * min(times):.0f}, max {1000 * max(times):.0f})",
+                    f"  {name:14s} median {1000 * statistics.median(browser_s):7.0f} ms "
+                    f"(min {1000 * min(browser_s):.0f}, max {1000 * max(browser_s):.0f}; server "
+                    f"{1000 * statistics.median(t[1] for t in times):.0f} ms)",
                     flush=True,
                 )
                 if name == "method" and gui.method.value != "default":
@@ -222,7 +232,9 @@ def bench(stack: Any, repeats: int, width: int, height: int) -> dict[str, list[f
     return out
 
 
-def table(label: str, results: dict[str, list[float]], repeats: int, size: tuple[int, int]) -> str:
+def table(
+    label: str, results: dict[str, list[tuple[float, float]]], repeats: int, size: tuple[int, int]
+) -> str:
     lines = [
         BEGIN,
         "## In the browser: mouse-up → final picture",
@@ -231,18 +243,20 @@ def table(label: str, results: dict[str, list[float]], repeats: int, size: tuple
         "drives the page; the clock runs from the mouse-up on the control to the last paint or",
         "picture load it caused (see the module's docstring for the probe). Each change is a",
         "value not seen before, except the method row, which cycles thesis → fast → default.",
+        "The server column is the engine's part: from the change reaching it to its last publish.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()},"
         f" {time.strftime('%Y-%m-%d')}. Stack: {label}; page {size[0]}×{size[1]}; median of {repeats}.",
         "",
-        "| control | median | min | max | target |",
-        "|---|---:|---:|---:|---|",
+        "| control | browser: median | min | max | server: median | target |",
+        "|---|---:|---:|---:|---:|---|",
     ]
-    for name, times in results.items():
+    for name, pairs in results.items():
+        times, server = [t[0] for t in pairs], [t[1] for t in pairs]
         target = f"≤ {TARGETS[name]:g} s" if name in TARGETS else ""
         lines.append(
             f"| {name} | {1000 * statistics.median(times):.0f} ms | {1000 * min(times):.0f} ms |"
-            f" {1000 * max(times):.0f} ms | {target} |"
+            f" {1000 * max(times):.0f} ms | {1000 * statistics.median(server):.0f} ms | {target} |"
         )
     lines.append(END)
     return "\n".join(lines) + "\n"
@@ -267,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stack", type=Path, help="a stack folder (default: the bundled demo)")
     ap.add_argument("--size", default="1600x1000", help="page size, e.g. 1280x720")
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS-viewer.md")
+    ap.add_argument("--only", nargs="+", help="rows to measure (e.g. sigma method); default all")
     args = ap.parse_args(argv)
     if not CHROMIUM.exists():
         ap.error(f"{CHROMIUM} is missing (apt-get install chromium)")
@@ -280,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     w, h = (int(v) for v in args.size.lower().split("x"))
     label = f"{args.stack.name} ({stack.shape[1]}×{stack.shape[0]}×{len(stack)}), method default"
     print(label, flush=True)
-    results = bench(stack, args.repeats, w, h)
+    results = bench(stack, args.repeats, w, h, args.only)
     write_section(args.out, table(label, results, args.repeats, (w, h)))
     print(f"wrote {args.out}")
     return 0
