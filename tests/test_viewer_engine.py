@@ -423,3 +423,14 @@ def test_stack_without_camera_gets_a_guessed_intrinsics(stack):
         assert math.isclose(eng.view.source.fov_y_rad, eng.view.source.fov_y_rad)
     finally:
         eng.stop()
+
+
+def test_pictures_are_made_at_the_width_the_image_panel_shows_them():
+    from modar_viewer import compute
+    from modar_viewer.gui import IMAGES_WIDTH_PX
+
+    assert compute.DISPLAY_WIDTH_PX == IMAGES_WIDTH_PX  # no bigger picture than the panel shows
+    big = np.zeros((1536, 2048, 3), np.uint8)
+    assert compute.to_display_rgb(big).shape == (240, IMAGES_WIDTH_PX, 3)
+    small = np.zeros((96, 128, 3), np.uint8)
+    assert compute.to_display_rgb(small).shape == (96, 128, 3)  # never blown up

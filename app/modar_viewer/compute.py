@@ -58,11 +58,11 @@ __all__ = [
     "EXPORTS",
 ]
 
-#: Width of the pictures sent to the control panel: about its width on a HiDPI screen; larger
-#: only costs encoding time and bandwidth.
-DISPLAY_WIDTH_PX = 480
+#: Width of the pictures sent to the image panel: the panel's width (``gui.IMAGES_WIDTH_PX``),
+#: the size they are shown at; larger only costs encoding time and bandwidth on every change.
+DISPLAY_WIDTH_PX = 320
 
-#: The overhead picture is 480 px wide: more points than this only overdraw the same pixels.
+#: The overhead picture is a panel wide: more points than this only overdraw the same pixels.
 OVERHEAD_MAX_POINTS = 40_000
 
 #: Width of the colour bar beside the depth picture.
@@ -290,7 +290,10 @@ def cloud_points(
 
 
 def overhead_picture(
-    points_mm: np.ndarray, colors: np.ndarray, *, size_px: tuple[int, int] = (DISPLAY_WIDTH_PX, 400)
+    points_mm: np.ndarray,
+    colors: np.ndarray,
+    *,
+    size_px: tuple[int, int] = (DISPLAY_WIDTH_PX, DISPLAY_WIDTH_PX * 5 // 6),
 ) -> np.ndarray:
     """Top-down picture of the cloud (far at the top), from at most :data:`OVERHEAD_MAX_POINTS` points."""
     step = max(1, math.ceil(points_mm.shape[0] / OVERHEAD_MAX_POINTS))
