@@ -8,12 +8,15 @@ of it — and only those — runs again.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Memo"]
+import numpy as np
+
+__all__ = ["Memo", "nbytes"]
 
 
 class Memo:
@@ -23,6 +26,9 @@ class Memo:
     ----------
     max_entries : int
         Results kept; the oldest go first (a viewer keeps a few settings' worth).
+    max_bytes : int, optional
+        Bytes of arrays kept (:func:`nbytes` of each result): the oldest go first, so a 3 MP
+        stack keeps a few settings and a small one many. The newest result is always kept.
 
     Examples
     --------
@@ -31,11 +37,17 @@ class Memo:
     >>> valid = memo.run(select, state, peak, SelectConfig())   # doctest: +SKIP
     """
 
-    def __init__(self, max_entries: int = 48) -> None:
+    def __init__(self, max_entries: int = 48, max_bytes: int | None = None) -> None:
         if int(max_entries) < 1:
             raise ValueError(f"max_entries must be ≥ 1, got {max_entries!r}")
+        if max_bytes is not None and int(max_bytes) < 0:
+            raise ValueError(f"max_bytes must be ≥ 0, got {max_bytes!r}")
         self.max_entries = int(max_entries)
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
         self._results: OrderedDict[tuple, Any] = OrderedDict()
+        self._sizes: dict[tuple, int] = {}
+        #: Bytes of arrays held now.
+        self.nbytes = 0
         self._key_of: dict[int, tuple] = {}
         #: Seconds each stage took in the last call that ran it (0.0 when served from the cache).
         self.timings_s: dict[str, float] = {}
@@ -74,14 +86,41 @@ class Memo:
         self.misses += 1
         self._results[key] = value
         self._key_of[id(value)] = key
-        while len(self._results) > self.max_entries:
-            _, old = self._results.popitem(last=False)
+        self._sizes[key] = size = nbytes(value)
+        self.nbytes += size
+        while len(self._results) > 1 and (
+            len(self._results) > self.max_entries
+            or (self.max_bytes is not None and self.nbytes > self.max_bytes)
+        ):
+            old_key, old = self._results.popitem(last=False)
             self._key_of.pop(id(old), None)
+            self.nbytes -= self._sizes.pop(old_key)
         return value
 
     def clear(self) -> None:
         self._results.clear()
         self._key_of.clear()
+        self._sizes.clear()
+        self.nbytes = 0
 
     def __len__(self) -> int:
         return len(self._results)
+
+
+def nbytes(value: Any, _depth: int = 0) -> int:
+    """Bytes of the numpy arrays a stage result holds: an array, or arrays in the fields of a
+    dataclass, a tuple, list or dict (three levels deep); anything else counts 0. Views count
+    their base's bytes once per view: a bound, not an exact figure."""
+    if isinstance(value, np.ndarray):
+        return int(value.nbytes)
+    if _depth >= 3:
+        return 0
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        parts = (getattr(value, f.name, None) for f in dataclasses.fields(value))
+    elif isinstance(value, (tuple, list)):
+        parts = iter(value)
+    elif isinstance(value, dict):
+        parts = iter(value.values())
+    else:
+        return 0
+    return sum(nbytes(v, _depth + 1) for v in parts)

@@ -81,6 +81,10 @@ from .viewpass import ViewPass, add_time, one_line
 __all__ = ["Engine", "Sink"]
 
 
+#: What the memo may hold (bytes of arrays): about two settings' results of a 3 MP stack.
+MEMO_BYTES = 192 * 2**20
+
+
 class _Stale(Exception):
     """The parameters changed under a pass: drop it (caches keep what was done)."""
 
@@ -145,8 +149,9 @@ class Engine:
             maxlen=1000
         )  # for benchmarks
         self.measure_calls = 0  # focus measures computed (tests check the caches with it)
-        #: The one cache of everything after the sweep (steps 4–6, pictures, cloud, focus curve).
-        self.memo = Memo()
+        #: The one cache of everything after the sweep (steps 4–6, pictures, cloud, focus curve),
+        #: bounded in bytes: a 728×544 stack keeps dozens of settings, a 3 MP one a few.
+        self.memo = Memo(max_bytes=MEMO_BYTES)
         self._count_lock = threading.Lock()
         self._capture_error: str | None = None  # why the last capture failed, if it did
         self._tuning: Tuning = {}  # the user's sigma / threshold per measure (survive a switch)

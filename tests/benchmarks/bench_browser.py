@@ -262,12 +262,13 @@ def table(
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, section: str) -> None:
-    """Replace the browser section of ``path`` (or append it), atomically."""
+def write_section(path: Path, section: str, markers: tuple[str, str] = (BEGIN, END)) -> None:
+    """Replace the section between ``markers`` of ``path`` (or append it), atomically."""
+    begin, end = markers
     text = path.read_text() if path.exists() else ""
-    if BEGIN in text and END in text:
-        head, rest = text.split(BEGIN, 1)
-        text = head + section + rest.split(END, 1)[1].lstrip("\n")
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + section + rest.split(end, 1)[1].lstrip("\n")
     else:
         text = text.rstrip("\n") + "\n\n" + section
     tmp = path.with_suffix(".tmp")
