@@ -7,14 +7,32 @@ from typing import Any
 
 import numpy as np
 
+from .stripes import stripes
+
 __all__ = ["DepthResult", "index_to_mm"]
 
 
-def index_to_mm(index: np.ndarray, distances_mm: np.ndarray) -> np.ndarray:
+def index_to_mm(
+    index: np.ndarray, distances_mm: np.ndarray, *, valid: np.ndarray | None = None
+) -> np.ndarray:
     """Step 5: plane index → distance in focus, linear in diopters between the planes (and beyond
-    the ends along the first / last spacing); float32, in place of nothing larger than the map."""
+    the ends along the first / last spacing); float32, NaN where the index is (and, given
+    ``valid``, where it is False). In row stripes: the map is the only full-size array."""
     dpt = (1000.0 / np.asarray(distances_mm, np.float64)).astype(np.float32)
+    planes_mm = np.asarray(distances_mm, np.float32)
     x = np.asarray(index, np.float32)
+    mm = np.empty(x.shape, np.float32)
+    if x.ndim != 2:
+        x = x if valid is None else np.where(valid, x, np.float32(np.nan))
+        mm[...] = _index_to_mm(x, dpt, planes_mm)
+        return mm
+    for rows in stripes(x.shape[0]):
+        xs = x[rows] if valid is None else np.where(valid[rows], x[rows], np.float32(np.nan))
+        mm[rows] = _index_to_mm(xs, dpt, planes_mm)
+    return mm
+
+
+def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.ndarray:
     known = np.isfinite(x)
     if not known.all():
         x = np.where(known, x, np.float32(0.0))
@@ -25,7 +43,7 @@ def index_to_mm(index: np.ndarray, distances_mm: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         mm = np.where(out > 0, np.float32(1000.0) / out, np.float32(np.inf)).astype(np.float32)
     on_plane = frac == 0  # a plane's own distance exactly, not through a float32 round trip
-    mm[on_plane] = np.asarray(distances_mm, np.float32)[i0[on_plane]]
+    mm[on_plane] = planes_mm[i0[on_plane]]
     mm[~known] = np.nan
     return mm
 

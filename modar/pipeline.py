@@ -47,12 +47,16 @@ __all__ = [
 ]
 
 
-def accumulator(method: str | Method = "default", *, key: Any = None) -> FocusAccumulator:
+def accumulator(
+    method: str | Method = "default", *, key: Any = None, n_frames: int | None = None
+) -> FocusAccumulator:
     """Step 3's running best with the trackers ``method``'s stages need. ``key`` names the sweep
-    (its frames); the state's key adds the measure, so equal keys mean equal states."""
+    (its frames); the state's key adds the measure, so equal keys mean equal states. A sweep
+    that knows its length (``n_frames``) lets a short one keep every plane's codes, the smaller
+    store (:class:`~modar.sweep.Neighbours`)."""
     m = get_method(method)
     k = m.peak.neighbours
-    trackers = ([Neighbours(k)] if k else []) + [CurveSum()]
+    trackers = ([Neighbours(k, n_frames)] if k else []) + [CurveSum()]
     return FocusAccumulator(trackers=trackers, key=(key or uuid.uuid4().hex, m.measure, k))
 
 
@@ -86,7 +90,7 @@ def sweep(
         like = image.dtype
         if acc is None:
             m = for_frame(m, image)
-            acc, measure = accumulator(m, key=key), make_measure(m.measure)
+            acc, measure = accumulator(m, key=key, n_frames=total), make_measure(m.measure)
         response = measure_frame(image, measure, m.measure)  # 2. focus measure
         acc.add(response, image, distances_mm[n])  # 3. running best
         if progress is not None:
@@ -101,19 +105,28 @@ def sweep(
 
 
 def refine(
-    state: FocusState, method: str | Method = "default", *, memo: Memo | None = None
+    state: FocusState,
+    method: str | Method = "default",
+    *,
+    memo: Memo | None = None,
+    release: bool = False,
 ) -> DepthResult:
-    """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``)."""
+    """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``).
+    ``release``: a one-shot run (the CLI) — the state's neighbour codes, its largest arrays, are
+    dropped from it once the peak is fitted, so that the fill runs without them."""
     m = get_method(method)
     made = getattr(state, "method", None)
     if made is not None and m.measure.noise_adaptive and made.measure.kind == m.measure.kind:
         m = m.replace(measure=made.measure)  # report the window the sweep resolved for these frames
     memo = Memo() if memo is None else memo
     peak = memo.run(fit_peak, state, m.peak)  # 4. peak and threshold
+    if release:
+        for name in ("neighbours", "planes"):
+            state.extras.pop(name, None)
     valid = memo.run(select, state, peak, m.select)
     index = memo.run(fill, state, peak, valid, m.fill)
     depth = index_to_mm(index, state.distances_mm)  # 5. index → setting → distance; 6. depth map
-    sparse = index_to_mm(np.where(valid, peak.index, np.float32(np.nan)), state.distances_mm)
+    sparse = index_to_mm(peak.index, state.distances_mm, valid=valid)
     timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select", "fill")}
     return DepthResult(
         depth, sparse, index, valid, peak.peak_db, state.composite, state.distances_mm, m, timings
@@ -137,7 +150,7 @@ def depth_from_stack(
     m = for_frame(m, stack.image(0))
     frames = prefetched(warp_frames(stack.iter_images(), reg))  # decoded one ahead, on a thread
     state = sweep(frames, list(stack.distances_mm), m, progress=progress)
-    return refine(state, m), reg
+    return refine(state, m, release=True), reg
 
 
 def depth_from_focus(

@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 
 from .checks import to_uint8
-from .sweep import LOG_OFFSET, LOG_STEPS, FocusState, decode_log, encode_log
+from .stripes import stripes
+from .sweep import LOG_OFFSET, LOG_STEPS, FocusState, decode_log, encode_log, neighbour_window
 
 __all__ = [
     "PeakConfig",
@@ -164,43 +165,42 @@ def _gauss3(logs: np.ndarray, l0: np.ndarray) -> np.ndarray:
     return np.clip(off, -0.5, 0.5).astype(np.float32)
 
 
-#: Rows per stripe of the peak fit: its temporaries (~40 bytes a pixel) stay a few MB whatever
-#: the frame size.
-STRIPE_ROWS = 128
-
-
 def fit_peak(state: FocusState, config: PeakConfig) -> Peak:
     """The sub-plane peak of every pixel's focus curve (see :class:`PeakConfig`), in row stripes."""
     index = state.index.astype(np.float32)
     if config.model != "none":
-        codes = state.extras.get("neighbours")
         k = config.neighbours
-        if codes is None or codes.shape[0] < 2 * k + 1:
+        if neighbour_window(state, k, slice(0, 1)) is None:
             raise ValueError(
                 f"peak model {config.model!r} needs the responses of {k} planes on each side of the winner "
                 "(a sweep with the Neighbours tracker)"
             )
-        mid = (codes.shape[0] - 1) // 2
-        codes = codes[mid - k : mid + k + 1]
         floor = np.float32(np.exp(-LOG_OFFSET + 1.0))
-        for y0 in range(0, state.shape[0], STRIPE_ROWS):
-            rows = slice(y0, y0 + STRIPE_ROWS)
+        for rows in stripes(state.shape[0]):
+            codes = neighbour_window(state, k, rows)
             if config.model == "gauss3":
                 index[rows] += _gauss3(
-                    decode_log(codes[:, rows]), np.log(np.maximum(state.best[rows], floor))
+                    decode_log(codes), np.log(np.maximum(state.best[rows], floor))
                 )
             else:
-                index[rows] += _log_parabola(codes[:, rows], state.best[rows])
+                index[rows] += _log_parabola(codes, state.best[rows])
         np.clip(index, -0.5, state.n_frames - 0.5, out=index)
+    return Peak(index, _peak_db(state))
+
+
+def _peak_db(state: FocusState) -> np.ndarray:
+    """The winner over its focus curve's mean, dB (inf without the curve's sum; 0 where undefined)."""
     total = state.extras.get("sum")
     if total is None:
-        peak_db = np.full(state.shape, np.inf, np.float32)
-    else:
-        mean = total / np.float32(state.n_frames)
+        return np.full(state.shape, np.inf, np.float32)
+    peak_db = np.empty(state.shape, np.float32)
+    for rows in stripes(state.shape[0]):
+        mean = total[rows] / np.float32(state.n_frames)
         with np.errstate(divide="ignore", invalid="ignore"):
-            peak_db = (10.0 * np.log10(state.best / mean)).astype(np.float32)
-        peak_db[~np.isfinite(peak_db)] = 0.0
-    return Peak(index, peak_db)
+            db = (10.0 * np.log10(state.best[rows] / mean)).astype(np.float32)
+        db[~np.isfinite(db)] = 0.0
+        peak_db[rows] = db
+    return peak_db
 
 
 @dataclass(frozen=True)
@@ -387,5 +387,8 @@ def _upsample_to_data(
     worse on the light field's thin structures: RESULTS-public.md.)"""
     h, w = index.shape
     up = cv2.resize(med, (w, h), interpolation=cv2.INTER_NEAREST)
-    keep = valid & (np.abs(index - up) <= np.float32(keep_planes))
-    return np.where(keep, index, up).astype(np.float32)
+    for rows in stripes(h):  # ``up`` becomes the result: no full-size temporary
+        near = np.abs(index[rows] - up[rows]) <= np.float32(keep_planes)
+        near &= valid[rows]
+        np.copyto(up[rows], index[rows], where=near)
+    return up

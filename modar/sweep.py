@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from .frames import as_frame
+from .stripes import STRIPE_ROWS, stripes
 
 __all__ = [
     "FocusAccumulator",
@@ -32,6 +33,7 @@ __all__ = [
     "CurveSum",
     "encode_log",
     "decode_log",
+    "neighbour_window",
 ]
 
 
@@ -47,7 +49,8 @@ class FocusState:
     distances_mm : focus distance of each plane, increasing.
     extras : what the trackers kept, by name (``"neighbours"``: uint16 (2K+1)×H×W log codes of the
         responses of planes index−K … index+K, 0 where there is no such plane — :func:`decode_log`;
-        ``"sum"``: float32 H×W).
+        or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane — read either
+        through :func:`neighbour_window`; ``"sum"``: float32 H×W).
     key : hashable; equal keys mean equal states (the sweep's identity and its measure).
     """
 
@@ -110,56 +113,113 @@ def decode_log(codes: np.ndarray) -> np.ndarray:
 class Neighbours:
     """The responses of the ``k`` planes on each side of each pixel's winner, as log codes.
 
-    A ring of the last ``k`` responses gives the planes before a new winner; the planes after it
-    are filled in as their frames arrive (``index == n − j``), overwriting what an earlier winner
-    left — what no frame overwrote lies past the sweep's end and is blanked once, in
-    :meth:`result`. About 2k masked copies of uint16 per frame (:func:`encode_log`).
+    Two stores, one result for the peak fit (:func:`neighbour_window`):
+
+    * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint16,
+      one encode per frame and nothing else; the state holds them as ``extras["planes"]``.
+    * otherwise the window of the winner: 2k+1 planes (index−k … index+k) and a ring of the last
+      ``k`` frames' codes (slot ``n mod k``), 3k+1 planes whatever the sweep's length; the state
+      holds the window as ``extras["neighbours"]``. A new winner takes the ring as its planes
+      before; the planes after are filled in as their frames arrive (``index == n − j``),
+      overwriting what an earlier winner left — what no frame overwrote lies past the sweep's
+      end and is blanked once, in :meth:`result`.
+
+    Either way the memory is at most 3k+1 uint16 planes, whatever the number of frames; the
+    temporaries are a stripe (:mod:`modar.stripes`).
     """
 
-    name = "neighbours"
-
-    def __init__(self, k: int) -> None:
+    def __init__(self, k: int, n_frames: int | None = None) -> None:
         if isinstance(k, bool) or int(k) != k or not 1 <= k <= 16:
             raise ValueError(f"neighbours: k must be an integer in 1 … 16, got {k!r}")
+        if n_frames is not None and (
+            isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 1
+        ):
+            raise ValueError(
+                f"neighbours: n_frames must be a positive integer or None, got {n_frames!r}"
+            )
         self.k = int(k)
-        self._ring: list[np.ndarray] = []  # codes of frames n−1, n−2, … n−k
-        self._before: list[np.ndarray] = []  # winner − 1 … winner − k
-        self._after: list[np.ndarray] = []  # winner + 1 … winner + k
-        self._mask: np.ndarray | None = None
+        self.n_frames = None if n_frames is None else int(n_frames)
+        self.every_plane = self.n_frames is not None and self.n_frames <= 3 * self.k
+        self.name = "planes" if self.every_plane else "neighbours"
+        self._planes: np.ndarray | None = None
+
+    def _start(self, shape: tuple[int, int]) -> None:
+        rows = min(STRIPE_ROWS, shape[0])
+        self._scratch = np.empty((rows, shape[1]), np.float32)
+        if self.every_plane:
+            self._planes = np.zeros((self.n_frames, *shape), np.uint16)
+            return
+        # Planes index−k … index+k in one array, so that the result needs no stacking copy.
+        self._planes = np.zeros((2 * self.k + 1, *shape), np.uint16)
+        self._ring = np.zeros((self.k, *shape), np.uint16)  # frame m's codes in slot m mod k
+        self._mask = np.empty((rows, shape[1]), np.uint8)
 
     def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None:
-        if self._mask is None:
-            none = np.zeros(response.shape, np.uint16)
-            self._ring = [none.copy() for _ in range(self.k)]
-            # Planes index−k … index+k in one array, so that the result needs no stacking copy.
-            self._planes = np.zeros((2 * self.k + 1, *response.shape), np.uint16)
-            self._before = [self._planes[self.k - j] for j in range(1, self.k + 1)]
-            self._after = [self._planes[self.k + j] for j in range(1, self.k + 1)]
-            self._mask = np.empty(response.shape, np.uint8)
-            self._scratch = np.empty(response.shape, np.float32)
-            self._code = none.copy()
-        code = encode_log(response, out=self._code, scratch=self._scratch)
-        for j, after in enumerate(self._after, start=1):
-            if n - j < 0:
-                break
-            cv2.compare(index, n - j, cv2.CMP_EQ, dst=self._mask)
-            cv2.copyTo(code, self._mask, after)
-        for ring, before in zip(self._ring, self._before):
-            cv2.copyTo(ring, won, before)
+        if self._planes is None:
+            self._start(response.shape)
+        if self.every_plane:
+            if n >= self.n_frames:
+                raise ValueError(f"neighbours: frame {n} of a sweep of {self.n_frames} frames")
+            for rows in stripes(response.shape[0]):
+                scratch = self._scratch[: rows.stop - rows.start]
+                encode_log(response[rows], out=self._planes[n][rows], scratch=scratch)
+            return
+        k, planes, ring = self.k, self._planes, self._ring
+        for rows in stripes(response.shape[0]):
+            r = rows.stop - rows.start
+            w = won[rows]
+            for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
+                cv2.copyTo(ring[(n - j) % k][rows], w, planes[k - j][rows])
+            # Frame n−k's slot is free now: it takes this frame's codes.
+            code = encode_log(response[rows], out=ring[n % k][rows], scratch=self._scratch[:r])
+            mask = self._mask[:r]
+            for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
+                cv2.compare(index[rows], n - j, cv2.CMP_EQ, dst=mask)
+                cv2.copyTo(code, mask, planes[k + j][rows])
         self._index = index
-        # The oldest buffer of the ring takes this frame's codes (a swap, no copy).
-        self._code = self._ring.pop()
-        self._ring.insert(0, code)
 
     def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray:
-        """uint16 (2k+1)×H×W codes of planes index−k … index+k (0: no such plane; the middle,
-        the winner itself, is 0 too: its response is the state's ``best``). ``copy=False`` hands
-        over the tracker's own array (the sweep is over)."""
+        """Every plane's codes (n×H×W, near to far), or the window: uint16 (2k+1)×H×W codes of
+        planes index−k … index+k (0: no such plane; the middle, the winner itself, is 0 too: its
+        response is the state's ``best``). ``copy=False`` hands over the tracker's own array
+        (the sweep is over) and frees the ring."""
+        assert self._planes is not None
         out = self._planes.copy() if copy else self._planes
-        last = self._index.astype(np.int32)
-        for j in range(1, self.k + 1):
-            out[self.k + j][last + j > n_frames - 1] = 0  # no such plane: a stale value
+        if not self.every_plane:
+            if not copy:
+                del self._ring
+            mask = np.empty_like(self._mask)
+            for rows in stripes(out.shape[1]):
+                m = mask[: rows.stop - rows.start]
+                for j in range(1, self.k + 1):  # no such plane: a stale value
+                    cv2.compare(self._index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
+                    np.putmask(out[self.k + j][rows], m, 0)
         return out[::-1] if flip else out
+
+
+def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
+    """uint16 (2k+1)×rows×W log codes of planes index−k … index+k over ``rows`` of a state (0: no
+    such plane or the winner itself), from either store of :class:`Neighbours`; ``None`` when the
+    sweep kept no neighbours, or fewer than ``k`` on each side."""
+    window = state.extras.get("neighbours")
+    if window is not None:
+        mid = (window.shape[0] - 1) // 2
+        return None if mid < k else window[mid - k : mid + k + 1, rows]
+    planes = state.extras.get("planes")
+    if planes is None:
+        return None
+    index = state.index[rows].astype(np.intp)
+    stripe = planes[:, rows]
+    out = np.zeros((2 * k + 1, *index.shape), np.uint16)
+    n = planes.shape[0]
+    for j in range(-k, k + 1):
+        if j == 0:
+            continue
+        p = index + j
+        inside = (p >= 0) & (p < n)
+        np.clip(p, 0, n - 1, out=p)
+        np.copyto(out[k + j], np.take_along_axis(stripe, p[None], axis=0)[0], where=inside)
+    return out
 
 
 class CurveSum:

@@ -20,7 +20,15 @@ from modar.stages import (
     response_floor,
     select,
 )
-from modar.sweep import CurveSum, FocusAccumulator, FocusState, Neighbours, decode_log, encode_log
+from modar.sweep import (
+    CurveSum,
+    FocusAccumulator,
+    FocusState,
+    Neighbours,
+    decode_log,
+    encode_log,
+    neighbour_window,
+)
 
 
 def _stack(
@@ -62,17 +70,22 @@ def _curves(values: np.ndarray) -> list[np.ndarray]:
     ]
 
 
-def test_neighbours_are_the_winners_planes_both_ways() -> None:
+@pytest.mark.parametrize("n_frames", [None, 9])
+def test_neighbours_are_the_winners_planes_both_ways(n_frames) -> None:
+    """Both stores: the winner's window and ring (any sweep), every plane (a short known sweep)."""
     rng = np.random.default_rng(1)
     values = rng.random((9, 6)).astype(np.float32)
     for order in (range(9), range(8, -1, -1)):
-        acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(3), CurveSum()])
+        tracker = Neighbours(3, n_frames)
+        assert tracker.name == ("neighbours" if n_frames is None else "planes")
+        acc = FocusAccumulator(keep_composite=False, trackers=[tracker, CurveSum()])
         for i in order:
             acc.add(_curves(values)[i], None, 100.0 + i)
         st = acc.state()
         win = values.argmax(0)
         np.testing.assert_array_equal(st.index[0], win)
-        nb = decode_log(st.extras["neighbours"][:, 0, :])  # ln of the responses, NaN = no plane
+        codes = neighbour_window(st, 3, slice(0, 1))
+        nb = decode_log(codes[:, 0, :])  # ln of the responses, NaN = no plane
         for x in range(6):
             for j in range(-3, 4):
                 plane = win[x] + j
@@ -409,3 +422,26 @@ def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
     noisy = [np.clip(f + rng.normal(0, 3.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
     state = sweep(noisy, distances, "default")
     assert state.method.measure.window_sigma_px > 1.75 and state.key[1] == state.method.measure
+
+
+def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
+    """Frames taller than a stripe, winners that move, both sweep directions: the ring store and
+    every plane read the codes of planes index−k … index+k, as computed here by brute force."""
+    rng = np.random.default_rng(4)
+    n, k = 14, 5
+    values = rng.random((n, 300, 7)).astype(np.float32) + 0.01
+    win = values.argmax(0)
+    expect = np.zeros((2 * k + 1, 300, 7), np.uint16)
+    codes = encode_log(values.reshape(n * 300, 7)).reshape(n, 300, 7)
+    for j in range(-k, k + 1):
+        p = win + j
+        ok = (p >= 0) & (p < n) & (j != 0)
+        expect[k + j][ok] = np.take_along_axis(codes, np.clip(p, 0, n - 1)[None], 0)[0][ok]
+    for order in (range(n), range(n - 1, -1, -1)):
+        for tracker in (Neighbours(k), Neighbours(k, n_frames=n)):
+            acc = FocusAccumulator(keep_composite=False, trackers=[tracker])
+            for i in order:
+                acc.add(values[i], None, 100.0 + i)
+            st = acc.state(copy=False)
+            assert list(st.extras) == [tracker.name]
+            np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)

@@ -20,7 +20,7 @@ from modar.pipeline import (
     sweep,
 )
 from modar.simulate import blur_series_stack
-from modar.sweep import FocusAccumulator
+from modar.sweep import FocusAccumulator, neighbour_window
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
@@ -177,9 +177,17 @@ def test_responses_folded_in_by_hand_give_the_same_result(rng, preset):
     cached = acc.state()
     for name in ("best", "index", "composite"):
         assert np.array_equal(getattr(direct, name), getattr(cached, name)), name
-    assert direct.extras.keys() == cached.extras.keys()
-    for name in direct.extras:
-        assert np.array_equal(direct.extras[name], cached.extras[name], equal_nan=True), name
+    # The sweep knows its length and keeps every plane; the cached fold keeps the winner's window:
+    # the peak fit reads the same codes from either.
+    assert np.array_equal(direct.extras["sum"], cached.extras["sum"])
+    k = m.peak.neighbours
+    if k:
+        assert set(direct.extras) == {"planes", "sum"} and set(cached.extras) == {
+            "neighbours",
+            "sum",
+        }
+        rows = slice(0, direct.shape[0])
+        assert np.array_equal(neighbour_window(direct, k, rows), neighbour_window(cached, k, rows))
     np.testing.assert_array_equal(refine(direct, m).depth_mm, refine(cached, m).depth_mm)
 
 
