@@ -47,7 +47,7 @@ def cmd_depth(args: argparse.Namespace) -> int:
     from .outputs import OutputSet, output_folder_rule
     from .pipeline import depth_from_stack
     from .register import reference_truth
-    from .stack import atomic_write_bytes
+    from .stack import write_npy
 
     stack_path = Path(args.stack) if args.stack else demo_stack_path()
     if not args.stack:
@@ -122,14 +122,10 @@ def cmd_depth(args: argparse.Namespace) -> int:
         summary["ground_truth_sparse"] = evaluate(result.sparse_mm, truth, dist)
         if fills:
             summary["ground_truth_dense"] = evaluate(result.depth_mm, truth, dist)
-    import io
-
     with outputs:  # into a staging sibling, moved into place as one set once every file is in
 
         def save_npy(name: str, arr: np.ndarray) -> None:
-            buf = io.BytesIO()
-            np.save(buf, arr.astype(np.float32))
-            atomic_write_bytes(outputs.file(name), buf.getvalue())
+            write_npy(outputs.file(name), arr.astype(np.float32, copy=False))
 
         cloud.write_ply(outputs.file("cloud.ply"), points, colors)
         cloud.write_png(outputs.file("composite.png"), composite)

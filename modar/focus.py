@@ -21,6 +21,8 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from .stripes import STRIPE_ROWS, halo_stripes
+
 __all__ = [
     "FocusMeasure",
     "LoG",
@@ -190,6 +192,14 @@ class LoG:
             return f"LoG(sigma={self.sigma:g})"
         return f"LoG(sigma={self.sigma:g}, window={self.window!r}, window_px={self.window_px})"
 
+    @property
+    def halo(self) -> int:
+        """Rows each side a stripe needs to come out as in the full frame (Laplacian, Gaussian, window)."""
+        win = 0 if self.window == "none" else self.window_px // 2
+        if self.window == "gauss":
+            win = gaussian_ksize(self.window_px / math.sqrt(12.0)) // 2
+        return 1 + self._ksize // 2 + win
+
     def __call__(self, gray: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         if gray.ndim != 2:
             raise ValueError(f"LoG expects a gray H×W image, got shape {gray.shape}")
@@ -199,27 +209,39 @@ class LoG:
             ddepth, dtype = cv2.CV_32F, np.float32
             if gray.dtype != np.float32:
                 gray = gray.astype(np.float32)
-        if self._lap is None or self._lap.shape != gray.shape or self._lap.dtype != dtype:
-            self._lap = np.empty(gray.shape, dtype)
         if out is None or out.shape != gray.shape or out.dtype != dtype:
             out = np.empty(gray.shape, dtype)
+        # In row stripes with their halo: the buffers are a stripe, the result the full frame's.
+        halo = self.halo
+        rows = min(gray.shape[0], STRIPE_ROWS + 2 * halo)
+        if (
+            self._lap is None
+            or self._lap.shape != (rows, gray.shape[1])
+            or self._lap.dtype != dtype
+        ):
+            self._lap = np.empty((rows, gray.shape[1]), dtype)
+            self._blur = np.empty_like(self._lap)
+        for dst, src, crop in halo_stripes(gray.shape[0], halo):
+            n = src.stop - src.start
+            out[dst] = self._stripe(gray[src], ddepth, self._lap[:n], self._blur[:n])[crop]
+        return out
+
+    def _stripe(
+        self, gray: np.ndarray, ddepth: int, lap: np.ndarray, blur: np.ndarray
+    ) -> np.ndarray:
         cv2.Laplacian(
-            gray, ddepth, dst=self._lap, ksize=1, scale=self.scale, borderType=cv2.BORDER_REPLICATE
+            gray, ddepth, dst=lap, ksize=1, scale=self.scale, borderType=cv2.BORDER_REPLICATE
         )
         if self._ksize:
             k = self._ksize
-            cv2.GaussianBlur(
-                self._lap, (k, k), self.sigma, dst=out, borderType=cv2.BORDER_REPLICATE
-            )
+            cv2.GaussianBlur(lap, (k, k), self.sigma, dst=blur, borderType=cv2.BORDER_REPLICATE)
         else:
-            out[...] = self._lap
+            blur[...] = lap
         if self.window != "none" and self.window_px > 1:
-            # |LoG| into the scratch buffer, its window mean into ``out`` (the caller owns ``out``).
-            np.abs(out, out=self._lap)
-            window_mean(self._lap, window=self.window, window_px=self.window_px, dst=out)
-        else:
-            np.abs(out, out=out)
-        return out
+            # |LoG| into the Laplacian's buffer, its window mean back into ``blur``.
+            np.abs(blur, out=lap)
+            return window_mean(lap, window=self.window, window_px=self.window_px, dst=blur)
+        return np.abs(blur, out=blur)
 
 
 class LaplacianEnergy:
@@ -259,23 +281,38 @@ class LaplacianEnergy:
     def __repr__(self) -> str:
         return f"LaplacianEnergy(window_sigma_px={self.window_sigma_px:g}, sigma={self.sigma:g})"
 
+    @property
+    def halo(self) -> int:
+        """Rows each side a stripe needs to come out as in the full frame (smoothing, Laplacian, window)."""
+        pre = gaussian_ksize(self.sigma) // 2 if self.sigma > 0 else 0
+        return pre + 1 + gaussian_ksize(self.window_sigma_px) // 2
+
     def __call__(self, gray: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         if gray.ndim != 2:
             raise ValueError(f"LaplacianEnergy expects a gray H×W image, got shape {gray.shape}")
-        if self._buf is None or self._buf.shape != gray.shape:
-            self._buf = np.empty(gray.shape, np.float32)
         if out is None or out.shape != gray.shape or out.dtype != np.float32:
             out = np.empty(gray.shape, np.float32)
+        # In row stripes with their halo: the buffers are a stripe, the result the full frame's.
+        halo = self.halo
+        rows = min(gray.shape[0], STRIPE_ROWS + 2 * halo)
+        if self._buf is None or self._buf.shape != (rows, gray.shape[1]):
+            self._buf = np.empty((rows, gray.shape[1]), np.float32)
+            self._blur = np.empty_like(self._buf)
+        for dst, src, crop in halo_stripes(gray.shape[0], halo):
+            n = src.stop - src.start
+            out[dst] = self._stripe(gray[src], self._buf[:n], self._blur[:n])[crop]
+        return out
+
+    def _stripe(self, gray: np.ndarray, buf: np.ndarray, blur: np.ndarray) -> np.ndarray:
         src = gray
         if self.sigma > 0:
             k = gaussian_ksize(self.sigma)
             src = cv2.GaussianBlur(
                 gray.astype(np.float32), (k, k), self.sigma, borderType=cv2.BORDER_REPLICATE
             )
-        cv2.Laplacian(src, cv2.CV_32F, dst=self._buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
-        cv2.multiply(self._buf, self._buf, dst=self._buf)
+        cv2.Laplacian(src, cv2.CV_32F, dst=buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
+        cv2.multiply(buf, buf, dst=buf)
         k = gaussian_ksize(self.window_sigma_px)
-        cv2.GaussianBlur(
-            self._buf, (k, k), self.window_sigma_px, dst=out, borderType=cv2.BORDER_REFLECT
+        return cv2.GaussianBlur(
+            buf, (k, k), self.window_sigma_px, dst=blur, borderType=cv2.BORDER_REFLECT
         )
-        return out

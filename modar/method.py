@@ -37,7 +37,13 @@ def make_measure(config: MeasureConfig) -> Callable[[np.ndarray], np.ndarray]:
     """Step 2 as a function ``gray -> float32 response`` (gray levels; energy: squared)."""
     if config.kind == "log":
         log = LoG(config.sigma_px)
-        return lambda gray: log(gray).astype(np.float32) * np.float32(1.0 / log.scale)
+
+        def log_gray_levels(gray: np.ndarray) -> np.ndarray:
+            out = log(gray).astype(np.float32)
+            out *= np.float32(1.0 / log.scale)  # in place: one float copy, not two
+            return out
+
+        return log_gray_levels
     return LaplacianEnergy(config.window_sigma_px, sigma=config.sigma_px)
 
 

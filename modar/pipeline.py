@@ -93,6 +93,7 @@ def sweep(
             acc, measure = accumulator(m, key=key, n_frames=total), make_measure(m.measure)
         response = measure_frame(image, measure, m.measure)  # 2. focus measure
         acc.add(response, image, distances_mm[n])  # 3. running best
+        del image, response  # not held while the next frame is read and measured
         if progress is not None:
             progress(acc.n_frames, total)
     if acc is None or acc.n_frames != total:

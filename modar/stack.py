@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from .headers import DEFAULT_MAX_PIXELS, npy_header
-from .imageio import IMAGE_SUFFIXES, atomic_write_bytes, read_image, write_image
+from .imageio import IMAGE_SUFFIXES, atomic_write_bytes, read_image, write_image, write_npy
 from .jsonio import dumps, read_json
 from .outputs import OutputSet
 from .stackmeta import (
@@ -61,6 +61,7 @@ __all__ = [
     "read_image",
     "write_image",
     "atomic_write_bytes",
+    "write_npy",
     "check_stack_target",
     "check_replaceable_stack",
 ]

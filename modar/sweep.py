@@ -208,17 +208,24 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     planes = state.extras.get("planes")
     if planes is None:
         return None
-    index = state.index[rows].astype(np.intp)
-    stripe = planes[:, rows]
-    out = np.zeros((2 * k + 1, *index.shape), np.uint16)
+    # One gather per offset from the stripe's planes between two zero planes (0 = no such plane):
+    # a flat take with the offset clipped into the zero planes needs no masks.
     n = planes.shape[0]
+    index = state.index[rows]
+    r, w = index.shape
+    padded = np.zeros((n + 2, r, w), np.uint16)
+    padded[1 : n + 1] = planes[:, rows]
+    flat = padded.reshape(-1)
+    base = np.arange(r * w, dtype=np.intp).reshape(r, w)
+    at = np.empty((r, w), np.intp)
+    out = np.zeros((2 * k + 1, r, w), np.uint16)
     for j in range(-k, k + 1):
-        if j == 0:
-            continue
-        p = index + j
-        inside = (p >= 0) & (p < n)
-        np.clip(p, 0, n - 1, out=p)
-        np.copyto(out[k + j], np.take_along_axis(stripe, p[None], axis=0)[0], where=inside)
+        if j:
+            np.add(index, np.intp(j + 1), out=at)
+            np.clip(at, 0, n + 1, out=at)
+            at *= r * w
+            at += base
+            np.take(flat, at, out=out[k + j], mode="clip")
     return out
 
 

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from modar.focus import FocusMeasure, LoG, to_gray, window_mean
+from modar.focus import FocusMeasure, LaplacianEnergy, LoG, gaussian_ksize, to_gray, window_mean
 from modar.measures import MEASURES, make_measure
 from modar.method import PRESETS
 from modar.pipeline import refine
@@ -112,3 +112,48 @@ def test_each_measure_recovers_the_sharp_band_through_the_accumulator(name):
         inner[4:-4, cols[0] + 5 : cols[-1] - 4] = True
     assert (r.index[inner] == bands[inner]).mean() > 0.97
     assert np.median(np.abs(r.depth_mm[inner] - np.asarray(dist, np.float32)[bands[inner]])) == 0.0
+
+
+def _whole_frame_log(gray, m: LoG) -> np.ndarray:
+    """The LoG as one full-frame OpenCV call chain (what the striped measure must equal)."""
+    ddepth = cv2.CV_16S if gray.dtype == np.uint8 else cv2.CV_32F
+    lap = cv2.Laplacian(gray, ddepth, ksize=1, scale=m.scale, borderType=cv2.BORDER_REPLICATE)
+    if m.sigma > 0:
+        k = gaussian_ksize(m.sigma)
+        lap = cv2.GaussianBlur(lap, (k, k), m.sigma, borderType=cv2.BORDER_REPLICATE)
+    return window_mean(np.abs(lap), window=m.window, window_px=m.window_px)
+
+
+def _whole_frame_energy(gray, m: LaplacianEnergy) -> np.ndarray:
+    src = gray
+    if m.sigma > 0:
+        k = gaussian_ksize(m.sigma)
+        src = cv2.GaussianBlur(
+            gray.astype(np.float32), (k, k), m.sigma, borderType=cv2.BORDER_REPLICATE
+        )
+    lap = cv2.Laplacian(src, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
+    k = gaussian_ksize(m.window_sigma_px)
+    return cv2.GaussianBlur(lap * lap, (k, k), m.window_sigma_px, borderType=cv2.BORDER_REFLECT)
+
+
+@pytest.mark.parametrize(
+    "measure",
+    [
+        LoG(1.5),
+        LoG(0.0),
+        LoG(1.0, window="box", window_px=9),
+        LoG(1.0, window="gauss", window_px=7),
+        LaplacianEnergy(1.75),
+        LaplacianEnergy(3.0, sigma=1.0),
+    ],
+    ids=repr,
+)
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_measures_in_row_stripes_equal_the_whole_frame_bit_for_bit(rng, measure, dtype):
+    """Frames taller than several stripes: the halo makes every stripe's rows the full frame's."""
+    gray = cv2.GaussianBlur((rng.random((300, 70)) * 255).astype(np.uint8), (0, 0), 0.8)
+    gray = gray if dtype == np.uint8 else gray.astype(np.float32)
+    whole = (_whole_frame_log if isinstance(measure, LoG) else _whole_frame_energy)(gray, measure)
+    striped = measure(gray)
+    assert striped.dtype == whole.dtype and np.array_equal(striped, whole)
+    assert np.array_equal(measure(gray[:20]), measure(gray[:20].copy()))  # shorter than a stripe

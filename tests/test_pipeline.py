@@ -302,6 +302,32 @@ def test_prefetched_keeps_order_and_raises_where_the_source_did() -> None:
     early.close()  # a consumer that stops early stops the producer
 
 
+def test_prefetched_holds_at_most_two_items() -> None:
+    """The one being used and the next one being made: a decoded frame is megabytes."""
+    import time
+
+    from modar.prefetch import prefetched
+
+    class Item:
+        alive = peak = 0
+
+        def __init__(self) -> None:
+            Item.alive += 1
+            Item.peak = max(Item.peak, Item.alive)
+
+        def __del__(self) -> None:
+            Item.alive -= 1
+
+    def source():
+        for _ in range(8):
+            yield Item()
+
+    for item in prefetched(source()):
+        time.sleep(0.01)  # a slow consumer: the producer would run ahead if it could
+        del item  # as the sweep does: nothing of the last item is held while the next is fetched
+    assert Item.peak == 2
+
+
 @pytest.fixture(scope="module")
 def slanted():
     from modar.simulate import render_scene, simulate_stack

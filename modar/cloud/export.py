@@ -19,6 +19,7 @@ import numpy as np
 
 from ..checks import check_depth, check_output_path, check_point_colors, check_points, shape_str
 from ..stack import atomic_write_bytes, read_image, write_image
+from ..stripes import stripes
 from .geometry import valid_depth
 from .pictures import colorize_depth, depth_with_colorbar
 
@@ -159,11 +160,13 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _depth_to_u16(depth_mm: np.ndarray) -> np.ndarray:
-    d = check_depth(depth_mm).astype(np.float64)
-    valid = valid_depth(d)
-    out = np.zeros(d.shape, dtype=np.uint16)
-    # Round half up, keep a known depth known (≥ 1) and clip at the format's ceiling.
-    out[valid] = np.clip(np.floor(d[valid] + 0.5), 1, _DEPTH_PNG_MAX).astype(np.uint16)
+    depth = check_depth(depth_mm)
+    out = np.zeros(depth.shape, dtype=np.uint16)
+    for rows in stripes(depth.shape[0]):  # float64 temporaries of a stripe, not of the map
+        d = depth[rows].astype(np.float64)
+        valid = valid_depth(d)
+        # Round half up, keep a known depth known (≥ 1) and clip at the format's ceiling.
+        out[rows][valid] = np.clip(np.floor(d[valid] + 0.5), 1, _DEPTH_PNG_MAX).astype(np.uint16)
     return out
 
 

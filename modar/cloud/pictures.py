@@ -25,6 +25,7 @@ from ..checks import (
     check_rgb,
     shape_str,
 )
+from ..stripes import stripes
 from .geometry import valid_depth
 
 __all__ = ["COLORMAPS", "colorize_depth", "colorbar_image", "depth_with_colorbar", "overhead_image"]
@@ -124,11 +125,11 @@ def colorize_depth(
     lo, hi = _resolve_range(d[valid] if need_auto else d[:0], vmin_mm, vmax_mm)
     # One gather through a 257-entry table whose last entry is the "unknown" colour.
     table = np.vstack([lut, np.array(invalid, dtype=np.uint8)[None, :]])
+    levels = np.zeros(d.shape, dtype=np.uint16)
     if math.isfinite(lo) and math.isfinite(hi):
         with np.errstate(invalid="ignore"):
-            levels = _levels(d, lo, hi, dtype=np.uint16)
-    else:
-        levels = np.zeros(d.shape, dtype=np.uint16)
+            for rows in stripes(d.shape[0]) if d.ndim == 2 else [slice(None)]:
+                levels[rows] = _levels(d[rows], lo, hi, dtype=np.uint16)
     levels[~valid] = 256
     return np.take(table, levels, axis=0), lo, hi
 
@@ -140,7 +141,8 @@ def _resolve_range(
     hi = None if vmax is None else check_number(vmax, "vmax_mm")
     if lo is None or hi is None:
         if values.size:
-            p1, p99 = (float(q) for q in np.percentile(values, [1.0, 99.0]))
+            # ``values`` is the caller's copy of the known depths: reordered in place, not copied again.
+            p1, p99 = (float(q) for q in np.percentile(values, [1.0, 99.0], overwrite_input=True))
         else:
             p1 = p99 = float("nan")
         lo = p1 if lo is None else lo
