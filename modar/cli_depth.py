@@ -70,7 +70,10 @@ def cmd_depth(args: argparse.Namespace) -> int:
     t_depth = time.perf_counter() - t0
     which, depth = _chosen_map(args, result)
     fills = method.fill.kind != "none"
-    composite = result.composite
+    # The export keeps what it writes: the index, the measured mask and the peak's dB go now.
+    composite, sparse, dense = result.composite, result.sparse_mm, result.depth_mm
+    run_method, timings = result.method, result.timings_s
+    del result
 
     t1 = time.perf_counter()
     h, w = depth.shape
@@ -94,19 +97,19 @@ def cmd_depth(args: argparse.Namespace) -> int:
         "frames": len(stack),
         "size": [w, h],
         "focus_distances_mm": [round(float(d), 3) for d in stack.distances_mm],
-        "method": result.method.to_json(),  # as run: the window resolved for the frames' noise
+        "method": run_method.to_json(),  # as run: the window resolved for the frames' noise
         "output": which,
         "files": files,
         "registration": None if registration is None else registration.to_json(),
         "fill_rate": fill,
-        "fill_rate_sparse": float(np.isfinite(result.sparse_mm).mean()),
+        "fill_rate_sparse": float(np.isfinite(sparse).mean()),
         "depth_range_mm": list(rng) if rng else None,
         "depth_color_range_mm": None,  # set when depth_color.png is written
         "colormap": args.colormap,
         "points": int(len(points)),
         "intrinsics": K.tolist(),
         "timings_s": {
-            **{k: round(v, 4) for k, v in result.timings_s.items()},
+            **{k: round(v, 4) for k, v in timings.items()},
             "depth_s": round(t_depth, 4),
         },
         "notes": notes,
@@ -119,9 +122,9 @@ def cmd_depth(args: argparse.Namespace) -> int:
         summary["ground_truth"]["median_plane_spacing_mm"] = float(
             np.median(np.diff(stack.distances_mm))
         )
-        summary["ground_truth_sparse"] = evaluate(result.sparse_mm, truth, dist)
+        summary["ground_truth_sparse"] = evaluate(sparse, truth, dist)
         if fills:
-            summary["ground_truth_dense"] = evaluate(result.depth_mm, truth, dist)
+            summary["ground_truth_dense"] = evaluate(dense, truth, dist)
     with outputs:  # into a staging sibling, moved into place as one set once every file is in
 
         def save_npy(name: str, arr: np.ndarray) -> None:
@@ -134,7 +137,7 @@ def cmd_depth(args: argparse.Namespace) -> int:
         save_npy("depth.npy", depth)
         for name, kind in files.items():
             if name != "depth.npy":
-                save_npy(name, result.sparse_mm if kind == "sparse" else result.depth_mm)
+                save_npy(name, sparse if kind == "sparse" else dense)
         vmin, vmax = cloud.write_depth_color_png(
             outputs.file("depth_color.png"),
             depth,

@@ -148,6 +148,12 @@ def window_mean(
     return dst
 
 
+def _stripe_rows(height: int, halo: int) -> int:
+    """Rows a measure makes per pass: all of a frame that fits one stripe and its halo (a stripe
+    handed over by :meth:`modar.sweep.FocusAccumulator.add_frame`), else :data:`STRIPE_ROWS`."""
+    return height if height <= STRIPE_ROWS + 2 * halo else STRIPE_ROWS
+
+
 class LoG:
     """Laplacian of Gaussian, the thesis' focus measure: ``|Laplacian(Gaussian_sigma(I))|``.
 
@@ -212,8 +218,8 @@ class LoG:
         if out is None or out.shape != gray.shape or out.dtype != dtype:
             out = np.empty(gray.shape, dtype)
         # In row stripes with their halo: the buffers are a stripe, the result the full frame's.
-        halo = self.halo
-        rows = min(gray.shape[0], STRIPE_ROWS + 2 * halo)
+        halo, stripe = self.halo, _stripe_rows(gray.shape[0], self.halo)
+        rows = min(gray.shape[0], stripe + 2 * halo)
         if (
             self._lap is None
             or self._lap.shape != (rows, gray.shape[1])
@@ -221,7 +227,7 @@ class LoG:
         ):
             self._lap = np.empty((rows, gray.shape[1]), dtype)
             self._blur = np.empty_like(self._lap)
-        for dst, src, crop in halo_stripes(gray.shape[0], halo):
+        for dst, src, crop in halo_stripes(gray.shape[0], halo, stripe):
             n = src.stop - src.start
             out[dst] = self._stripe(gray[src], ddepth, self._lap[:n], self._blur[:n])[crop]
         return out
@@ -293,12 +299,12 @@ class LaplacianEnergy:
         if out is None or out.shape != gray.shape or out.dtype != np.float32:
             out = np.empty(gray.shape, np.float32)
         # In row stripes with their halo: the buffers are a stripe, the result the full frame's.
-        halo = self.halo
-        rows = min(gray.shape[0], STRIPE_ROWS + 2 * halo)
+        halo, stripe = self.halo, _stripe_rows(gray.shape[0], self.halo)
+        rows = min(gray.shape[0], stripe + 2 * halo)
         if self._buf is None or self._buf.shape != (rows, gray.shape[1]):
             self._buf = np.empty((rows, gray.shape[1]), np.float32)
             self._blur = np.empty_like(self._buf)
-        for dst, src, crop in halo_stripes(gray.shape[0], halo):
+        for dst, src, crop in halo_stripes(gray.shape[0], halo, stripe):
             n = src.stop - src.start
             out[dst] = self._stripe(gray[src], self._buf[:n], self._blur[:n])[crop]
         return out
@@ -310,8 +316,14 @@ class LaplacianEnergy:
             src = cv2.GaussianBlur(
                 gray.astype(np.float32), (k, k), self.sigma, borderType=cv2.BORDER_REPLICATE
             )
-        cv2.Laplacian(src, cv2.CV_32F, dst=buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
-        cv2.multiply(buf, buf, dst=buf)
+        if src.dtype == np.uint8:
+            # Exact in int16 (|Δ| ≤ 1020) and its square exact in float32: the same energy as a
+            # float Laplacian, in half the time.
+            lap = cv2.Laplacian(src, cv2.CV_16S, ksize=1, borderType=cv2.BORDER_REPLICATE)
+            cv2.multiply(lap, lap, dst=buf, dtype=cv2.CV_32F)
+        else:
+            cv2.Laplacian(src, cv2.CV_32F, dst=buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
+            cv2.multiply(buf, buf, dst=buf)
         k = gaussian_ksize(self.window_sigma_px)
         return cv2.GaussianBlur(
             buf, (k, k), self.window_sigma_px, dst=blur, borderType=cv2.BORDER_REFLECT

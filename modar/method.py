@@ -36,15 +36,21 @@ MEASURE_KINDS = ("log", "laplacian-energy")
 def make_measure(config: MeasureConfig) -> Callable[[np.ndarray], np.ndarray]:
     """Step 2 as a function ``gray -> float32 response`` (gray levels; energy: squared)."""
     if config.kind == "log":
-        log = LoG(config.sigma_px)
-
-        def log_gray_levels(gray: np.ndarray) -> np.ndarray:
-            out = log(gray).astype(np.float32)
-            out *= np.float32(1.0 / log.scale)  # in place: one float copy, not two
-            return out
-
-        return log_gray_levels
+        return _GrayLevels(LoG(config.sigma_px))
     return LaplacianEnergy(config.window_sigma_px, sigma=config.sigma_px)
+
+
+class _GrayLevels:
+    """A measure's response as float32 in gray levels (``/ scale``), with the measure's halo."""
+
+    def __init__(self, measure: LoG) -> None:
+        self.measure = measure
+        self.halo = measure.halo
+
+    def __call__(self, gray: np.ndarray) -> np.ndarray:
+        out = self.measure(gray).astype(np.float32)
+        out *= np.float32(1.0 / self.measure.scale)  # in place: one float copy, not two
+        return out
 
 
 @dataclass(frozen=True)

@@ -91,9 +91,9 @@ def sweep(
         if acc is None:
             m = for_frame(m, image)
             acc, measure = accumulator(m, key=key, n_frames=total), make_measure(m.measure)
-        response = measure_frame(image, measure, m.measure)  # 2. focus measure
-        acc.add(response, image, distances_mm[n])  # 3. running best
-        del image, response  # not held while the next frame is read and measured
+        # 2. focus measure and 3. running best, stripe by stripe (no full-frame response)
+        acc.add_frame(image, measure, distances_mm[n])
+        del image  # not held while the next frame is read
         if progress is not None:
             progress(acc.n_frames, total)
     if acc is None or acc.n_frames != total:
@@ -113,8 +113,10 @@ def refine(
     release: bool = False,
 ) -> DepthResult:
     """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``).
-    ``release``: a one-shot run (the CLI) — the state's neighbour codes, its largest arrays, are
-    dropped from it once the peak is fitted, so that the fill runs without them."""
+    ``release``: a one-shot run (the CLI) — the state is spent: each of its arrays is dropped
+    from it as soon as no later stage reads it (the neighbour codes after the peak fit, the
+    running best and the curve's sum after the selection), so that the fill and index → mm run
+    without them; only ``composite`` and ``distances_mm`` remain."""
     m = get_method(method)
     made = getattr(state, "method", None)
     if made is not None and m.measure.noise_adaptive and made.measure.kind == m.measure.kind:
@@ -122,16 +124,29 @@ def refine(
     memo = Memo() if memo is None else memo
     peak = memo.run(fit_peak, state, m.peak)  # 4. peak and threshold
     if release:
-        for name in ("neighbours", "planes"):
-            state.extras.pop(name, None)
+        _release(state, "neighbours", "planes")
     valid = memo.run(select, state, peak, m.select)
+    if release:
+        _release(state, "sum", "best", "index")  # the fill reads the composite only
     index = memo.run(fill, state, peak, valid, m.fill)
     depth = index_to_mm(index, state.distances_mm)  # 5. index → setting → distance; 6. depth map
-    sparse = index_to_mm(peak.index, state.distances_mm, valid=valid)
+    # Without a fill the depth map is the measured pixels' map: one array for both.
+    sparse = (
+        depth if m.fill.kind == "none" else index_to_mm(peak.index, state.distances_mm, valid=valid)
+    )
     timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select", "fill")}
     return DepthResult(
         depth, sparse, index, valid, peak.peak_db, state.composite, state.distances_mm, m, timings
     )
+
+
+def _release(state: FocusState, *names: str) -> None:
+    """Drop arrays of a spent state (a one-shot refine): its extras, or its ``best`` / ``index``."""
+    for name in names:
+        if name in ("best", "index"):
+            setattr(state, name, None)
+        else:
+            state.extras.pop(name, None)
 
 
 def depth_from_stack(

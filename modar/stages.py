@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from .checks import to_uint8
-from .stripes import stripes
+from .stripes import STRIPE_ROWS, stripes
 from .sweep import LOG_OFFSET, LOG_STEPS, FocusState, decode_log, encode_log, neighbour_window
 
 __all__ = [
@@ -165,6 +165,11 @@ def _gauss3(logs: np.ndarray, l0: np.ndarray) -> np.ndarray:
     return np.clip(off, -0.5, 0.5).astype(np.float32)
 
 
+#: Rows per stripe of the peak fit: its temporaries are ~80 bytes a pixel (the window's codes,
+#: the lobe sums, each pixel's solver rows), half a stripe keeps them ~5 MB at 2048 pixels wide.
+FIT_ROWS = STRIPE_ROWS // 2
+
+
 def fit_peak(state: FocusState, config: PeakConfig) -> Peak:
     """The sub-plane peak of every pixel's focus curve (see :class:`PeakConfig`), in row stripes."""
     index = state.index.astype(np.float32)
@@ -176,7 +181,7 @@ def fit_peak(state: FocusState, config: PeakConfig) -> Peak:
                 "(a sweep with the Neighbours tracker)"
             )
         floor = np.float32(np.exp(-LOG_OFFSET + 1.0))
-        for rows in stripes(state.shape[0]):
+        for rows in stripes(state.shape[0], FIT_ROWS):
             codes = neighbour_window(state, k, rows)
             if config.model == "gauss3":
                 index[rows] += _gauss3(
@@ -343,7 +348,9 @@ def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -
     """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured)."""
     index, composite = peak.index, state.composite
     if config.kind == "none":
-        return np.where(valid, index, np.float32(np.nan)).astype(np.float32)
+        out = index.astype(np.float32)  # a copy, NaN where not measured
+        np.putmask(out, ~valid, np.float32(np.nan))
+        return out
     if not valid.any():
         raise ValueError(
             "fill: no pixel is measured (every focus curve was rejected); lower the thresholds"

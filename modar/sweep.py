@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from .frames import as_frame
-from .stripes import STRIPE_ROWS, stripes
+from .stripes import STRIPE_ROWS, halo_stripes, stripes
 
 __all__ = [
     "FocusAccumulator",
@@ -74,13 +74,22 @@ class FocusState:
 
 
 class Tracker(Protocol):
-    """An optional part of the running best: told of every frame after the winners moved."""
+    """An optional part of the running best: told of every frame, stripe by stripe, after the
+    winners of the stripe moved."""
 
     name: str
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None: ...
+    def start(self, shape: tuple[int, int]) -> None:
+        """Before the first frame: the frames' H×W."""
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray: ...
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        """Frame ``n`` over ``rows``: its response there, the pixels it won (uint8 mask) and the
+        running best's index after the update (both of the stripe only)."""
+
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
+        """What the state keeps; ``index`` is the running best's final index (sweep order)."""
 
 
 #: The neighbours' samples are kept as ``round(LOG_STEPS · (ln(response) + LOG_OFFSET))`` in uint16
@@ -143,7 +152,7 @@ class Neighbours:
         self.name = "planes" if self.every_plane else "neighbours"
         self._planes: np.ndarray | None = None
 
-    def _start(self, shape: tuple[int, int]) -> None:
+    def start(self, shape: tuple[int, int]) -> None:
         rows = min(STRIPE_ROWS, shape[0])
         self._scratch = np.empty((rows, shape[1]), np.float32)
         if self.every_plane:
@@ -154,31 +163,26 @@ class Neighbours:
         self._ring = np.zeros((self.k, *shape), np.uint16)  # frame m's codes in slot m mod k
         self._mask = np.empty((rows, shape[1]), np.uint8)
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None:
-        if self._planes is None:
-            self._start(response.shape)
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        r = rows.stop - rows.start
         if self.every_plane:
             if n >= self.n_frames:
                 raise ValueError(f"neighbours: frame {n} of a sweep of {self.n_frames} frames")
-            for rows in stripes(response.shape[0]):
-                scratch = self._scratch[: rows.stop - rows.start]
-                encode_log(response[rows], out=self._planes[n][rows], scratch=scratch)
+            encode_log(response, out=self._planes[n][rows], scratch=self._scratch[:r])
             return
         k, planes, ring = self.k, self._planes, self._ring
-        for rows in stripes(response.shape[0]):
-            r = rows.stop - rows.start
-            w = won[rows]
-            for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
-                cv2.copyTo(ring[(n - j) % k][rows], w, planes[k - j][rows])
-            # Frame n−k's slot is free now: it takes this frame's codes.
-            code = encode_log(response[rows], out=ring[n % k][rows], scratch=self._scratch[:r])
-            mask = self._mask[:r]
-            for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
-                cv2.compare(index[rows], n - j, cv2.CMP_EQ, dst=mask)
-                cv2.copyTo(code, mask, planes[k + j][rows])
-        self._index = index
+        for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
+            cv2.copyTo(ring[(n - j) % k][rows], won, planes[k - j][rows])
+        # Frame n−k's slot is free now: it takes this frame's codes.
+        code = encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
+        mask = self._mask[:r]
+        for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
+            cv2.compare(index, n - j, cv2.CMP_EQ, dst=mask)
+            cv2.copyTo(code, mask, planes[k + j][rows])
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray:
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
         """Every plane's codes (n×H×W, near to far), or the window: uint16 (2k+1)×H×W codes of
         planes index−k … index+k (0: no such plane; the middle, the winner itself, is 0 too: its
         response is the state's ``best``). ``copy=False`` hands over the tracker's own array
@@ -192,7 +196,7 @@ class Neighbours:
             for rows in stripes(out.shape[1]):
                 m = mask[: rows.stop - rows.start]
                 for j in range(1, self.k + 1):  # no such plane: a stale value
-                    cv2.compare(self._index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
+                    cv2.compare(index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
                     np.putmask(out[self.k + j][rows], m, 0)
         return out[::-1] if flip else out
 
@@ -237,18 +241,27 @@ class CurveSum:
     def __init__(self) -> None:
         self._sum: np.ndarray | None = None
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None:
-        if self._sum is None:
-            self._sum = np.zeros(response.shape, np.float32)
-        cv2.add(self._sum, response, dst=self._sum, dtype=cv2.CV_32F)
+    def start(self, shape: tuple[int, int]) -> None:
+        self._sum = np.zeros(shape, np.float32)
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray:
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        total = self._sum[rows]
+        cv2.add(total, response, dst=total, dtype=cv2.CV_32F)
+
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
         assert self._sum is not None
         return self._sum.copy() if copy else self._sum
 
 
 class FocusAccumulator:
     """Fold focus responses in, one frame at a time; keep the running best.
+
+    Each frame is folded in row stripes (:mod:`modar.stripes`): the masks are a stripe, and
+    :meth:`add_frame` measures the frame stripe by stripe too, so that no full-frame response,
+    gray copy or mask exists at any time — only the running best, the composite and what the
+    trackers keep.
 
     Parameters
     ----------
@@ -263,7 +276,7 @@ class FocusAccumulator:
     --------
     >>> acc = FocusAccumulator(trackers=[CurveSum()])
     >>> for image, d in zip(frames, distances):          # doctest: +SKIP
-    ...     acc.add(measure(to_gray(image)), image, d)
+    ...     acc.add_frame(image, measure, d)              # or acc.add(measure(to_gray(image)), image, d)
     >>> state = acc.state()                               # doctest: +SKIP
     """
 
@@ -278,9 +291,11 @@ class FocusAccumulator:
     def n_frames(self) -> int:
         return len(self.distances_mm)
 
-    def _check(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
-        n = self.n_frames
-        where = f"frame {n} ({distance_mm} mm)"
+    def _where(self, distance_mm: float) -> str:
+        return f"frame {self.n_frames} ({distance_mm} mm)"
+
+    def _check(self, shape: tuple[int, ...], image: np.ndarray | None, distance_mm: float) -> None:
+        n, where = self.n_frames, self._where(distance_mm)
         if not np.isfinite(distance_mm) or distance_mm <= 0:
             raise ValueError(f"{where}: focus distance must be positive and finite")
         d = self.distances_mm
@@ -290,17 +305,13 @@ class FocusAccumulator:
             raise ValueError(
                 f"{where}: frames must arrive in monotonic focus-distance order (previous {d[-1]} mm)"
             )
-        if response.ndim != 2 or response.dtype != np.float32:
+        if self._best is not None and tuple(shape) != self._best.shape:
             raise ValueError(
-                f"{where}: the focus response must be float32 H×W, got {response.dtype}{response.shape}"
+                f"{where}: shape {tuple(shape)} differs from the first frame's {self._best.shape}"
             )
-        if self._best is not None and response.shape != self._best.shape:
+        if image is not None and image.shape[:2] != tuple(shape):
             raise ValueError(
-                f"{where}: shape {response.shape} differs from the first frame's {self._best.shape}"
-            )
-        if image is not None and image.shape[:2] != response.shape:
-            raise ValueError(
-                f"{where}: image shape {image.shape} does not match its response {response.shape}"
+                f"{where}: image shape {image.shape} does not match its response {tuple(shape)}"
             )
         if self.keep_composite and image is None:
             raise ValueError(
@@ -316,45 +327,102 @@ class FocusAccumulator:
                 f"{self._composite.dtype}{self._composite.shape}"
             )
 
+    def _check_response(self, response: np.ndarray, distance_mm: float) -> None:
+        if response.ndim != 2 or response.dtype != np.float32:
+            raise ValueError(
+                f"{self._where(distance_mm)}: the focus response must be float32 H×W, got "
+                f"{response.dtype}{response.shape}"
+            )
+
     _composite: np.ndarray | None = None
     _taken = False
 
-    def add(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
-        """Fold one frame's focus response (float32 H×W) and its pixels in (normalised by
-        :func:`modar.frames.as_frame`: C order, uint8 / uint16 / float32, one dtype per sweep)."""
+    def _begin(self, shape: tuple[int, int], image: np.ndarray | None) -> np.ndarray | None:
+        """Checks done: the frame normalised, the arrays made on the first frame."""
         if self._taken:
             raise ValueError(
                 "this sweep's state was taken without a copy (state(copy=False)): start a new accumulator"
             )
-        response = np.asarray(response)
-        if image is not None:
-            like = None if self._composite is None else self._composite.dtype
-            image = as_frame(image, name=f"frame {self.n_frames}", like=like)
-        self._check(response, image, distance_mm)
-        n = self.n_frames
         if self._best is None:
-            self._best = np.full(response.shape, -np.inf, np.float32)
-            self._index = np.zeros(response.shape, np.uint8)
-            self._won = np.empty(response.shape, np.uint8)
-            self._const = np.empty(response.shape, np.uint8)
+            rows = min(STRIPE_ROWS, shape[0])
+            self._best = np.full(shape, -np.inf, np.float32)
+            self._index = np.zeros(shape, np.uint8)
+            self._won = np.empty((rows, shape[1]), np.uint8)  # masks of a stripe
+            self._const = np.empty((rows, shape[1]), np.uint8)
             if self.keep_composite:
                 self._composite = np.array(image, copy=True)
-        if n == 255:
-            self._index, self._const = (
-                self._index.astype(np.uint16),
-                np.empty(response.shape, np.uint16),
-            )
-        # Ties go to the nearer plane whichever way the sweep runs.
-        far_to_near = n >= 1 and distance_mm < self.distances_mm[0]
-        cv2.compare(response, self._best, cv2.CMP_GE if far_to_near else cv2.CMP_GT, dst=self._won)
-        cv2.max(response, self._best, dst=self._best)
+            for tracker in self.trackers:
+                tracker.start(shape)
+        if self.n_frames == 255:
+            self._index, self._const = self._index.astype(np.uint16), self._const.astype(np.uint16)
+        return image
+
+    def _fold(self, rows: slice, response: np.ndarray, image: np.ndarray | None, cmp: int) -> None:
+        """One stripe of frame ``n_frames``: the running best, its index, the composite, trackers."""
+        n, r = self.n_frames, rows.stop - rows.start
+        won, const, best, index = (
+            self._won[:r],
+            self._const[:r],
+            self._best[rows],
+            self._index[rows],
+        )
+        cv2.compare(response, best, cmp, dst=won)
+        cv2.max(response, best, dst=best)
         # Masked copies through OpenCV: numpy's where= is far slower on a random mask.
-        self._const.fill(n)
-        cv2.copyTo(self._const, self._won, self._index)
+        const.fill(n)
+        cv2.copyTo(const, won, index)
         if self._composite is not None:
-            cv2.copyTo(image, self._won, self._composite)
+            cv2.copyTo(image[rows], won, self._composite[rows])
         for tracker in self.trackers:
-            tracker.update(response, n, self._won, self._index)
+            tracker.update(rows, response, n, won, index)
+
+    def _compare(self, distance_mm: float) -> int:
+        # Ties go to the nearer plane whichever way the sweep runs.
+        far_to_near = self.n_frames >= 1 and distance_mm < self.distances_mm[0]
+        return cv2.CMP_GE if far_to_near else cv2.CMP_GT
+
+    def _frame(self, image: Any) -> np.ndarray | None:
+        if image is None:
+            return None
+        like = None if self._composite is None else self._composite.dtype
+        return as_frame(image, name=f"frame {self.n_frames}", like=like)
+
+    def add(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
+        """Fold one frame's focus response (float32 H×W) and its pixels in (normalised by
+        :func:`modar.frames.as_frame`: C order, uint8 / uint16 / float32, one dtype per sweep)."""
+        response = np.asarray(response)
+        image = self._frame(image)
+        self._check_response(response, distance_mm)
+        self._check(response.shape, image, distance_mm)
+        image = self._begin(response.shape, image)
+        cmp = self._compare(distance_mm)
+        for rows in stripes(response.shape[0]):
+            self._fold(rows, response[rows], image, cmp)
+        self.distances_mm.append(float(distance_mm))
+
+    def add_frame(self, image: np.ndarray, measure: Any, distance_mm: float) -> None:
+        """Measure a frame (its luma, :func:`modar.focus.to_gray`) and fold it in, stripe by
+        stripe: ``measure`` runs on each stripe widened by its ``halo`` rows, which gives the
+        full-frame response exactly (the measures of :mod:`modar.focus` have one). A measure
+        without a ``halo`` runs on the whole frame."""
+        from .focus import to_gray
+
+        image = self._frame(image)
+        if image is None:
+            raise ValueError(f"{self._where(distance_mm)}: add_frame needs the frame's pixels")
+        halo = getattr(measure, "halo", None)
+        if halo is None:
+            self.add(measure(to_gray(image)), image, distance_mm)
+            return
+        shape = image.shape[:2]
+        self._check(shape, image, distance_mm)
+        cmp = self._compare(distance_mm)
+        for rows, src, crop in halo_stripes(shape[0], int(halo)):
+            response = measure(to_gray(image[src]))[crop]
+            self._check_response(response, distance_mm)
+            if rows.start == 0:
+                image = self._begin(shape, image)
+            self._fold(rows, response, image, cmp)
         self.distances_mm.append(float(distance_mm))
 
     def state(self, *, copy: bool = True) -> FocusState:
@@ -371,7 +439,7 @@ class FocusAccumulator:
         if flip:
             index = (n - 1 - index.astype(np.int32)).astype(index.dtype)
             distances = distances[::-1].copy()
-        extras = {t.name: t.result(n, flip, copy) for t in self.trackers}
+        extras = {t.name: t.result(n, flip, self._index, copy) for t in self.trackers}
         composite = None if self._composite is None else keep(self._composite)
         best = keep(self._best)
         if not copy:
