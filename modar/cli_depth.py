@@ -42,12 +42,12 @@ def _intrinsics(camera: Any, w: int, h: int, hfov_deg: float, notes: list[str]) 
 
 
 def cmd_depth(args: argparse.Namespace) -> int:
-    from . import cloud
-    from .metrics import evaluate
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .heap import release_free_memory
+    from .imageio import encode_image
     from .outputs import OutputSet, output_folder_rule
     from .pipeline import depth_from_stack
-    from .register import reference_truth
-    from .stack import write_npy
 
     stack_path = Path(args.stack) if args.stack else demo_stack_path()
     if not args.stack:
@@ -63,19 +63,83 @@ def cmd_depth(args: argparse.Namespace) -> int:
     out = outputs.target
     stack.ground_truth()
 
-    progress = Progress("depth", enabled=None if not args.quiet else False)
-    t0 = time.perf_counter()
-    result, registration = depth_from_stack(stack, method, progress=progress)
-    progress.close()
-    t_depth = time.perf_counter() - t0
-    which, depth = _chosen_map(args, result)
-    fills = method.fill.kind != "none"
-    # The export keeps what it writes: the index, the measured mask and the peak's dB go now.
-    composite, sparse, dense = result.composite, result.sparse_mm, result.depth_mm
-    run_method, timings = result.method, result.timings_s
-    del result
+    with ThreadPoolExecutor(WRITERS, thread_name_prefix="modar-write") as pool:
+        encoded: dict[str, Any] = {}
 
-    t1 = time.perf_counter()
+        def fitted(state: Any) -> None:
+            # The composite is final and the sweep's codes are gone: it encodes while the fill
+            # runs (during the peak fit it would add to the run's peak memory).
+            encoded["composite.png"] = pool.submit(encode_image, "composite.png", state.composite)
+
+        progress = Progress("depth", enabled=None if not args.quiet else False)
+        t0 = time.perf_counter()
+        result, registration = depth_from_stack(stack, method, progress=progress, after_peak=fitted)
+        progress.close()
+        t_depth = time.perf_counter() - t0
+        which, depth = _chosen_map(args, result)
+        # The export keeps what it writes: the index, the measured mask and the peak's dB go now.
+        composite, maps = result.composite, {"sparse": result.sparse_mm, "dense": result.depth_mm}
+        run_method, timings = result.method, result.timings_s
+        del result
+
+        t1 = time.perf_counter()
+        summary, points, colors = _summary(args, stack, stack_path, which, depth, maps, composite)
+        summary.update(
+            method=run_method.to_json(),  # as run: the window resolved for the frames' noise
+            registration=None if registration is None else registration.to_json(),
+            timings_s={
+                **{k: round(v, 4) for k, v in timings.items()},
+                "depth_s": round(t_depth, 4),
+            },
+        )
+        _ground_truth(summary, stack, registration, depth, maps, method.fill.kind != "none")
+        # The writers' threads allocate from arenas of their own: the compute's freed heap goes
+        # back to the system first (modar.heap), or the process would hold both.
+        release_free_memory()
+        with outputs:  # into a staging sibling, moved into place as one set once every file is in
+            files = {n: maps[k] for n, k in summary["files"].items()} | {"depth.npy": depth}
+            vmin, vmax = _write_files(outputs, pool, args, files, encoded, points, colors)
+            summary["depth_color_range_mm"] = [vmin, vmax]
+            summary["timings_s"]["export_s"] = round(time.perf_counter() - t1, 4)
+            summary["outputs"] = outputs.files() + ["summary.json"]  # exactly this run's files
+            _write_json(outputs.file("summary.json"), summary)
+
+    h, w = depth.shape
+    rng, fill = summary["depth_range_mm"], summary["fill_rate"]
+    print(
+        f"{len(stack)} frames {w}×{h}, method {method.name} ({method.measure.kind}, {which}): fill "
+        f"rate {fill:.1%}, depth "
+        + (f"{rng[0]:.0f} … {rng[1]:.0f} mm" if rng else "none")
+        + f", {t_depth:.2f} s"
+    )
+    e = summary.get("ground_truth")
+    if e is not None and e["mae_mm"] is not None:
+        print(
+            f"against ground truth: MAE {e['mae_mm']:.1f} mm ({e['mae_planes']:.2f} plane spacings), "
+            f"RMSE {e['rmse_mm']:.1f} mm, "
+            f"AbsRel {e['absrel']:.3f} over {e['coverage']:.1%} of pixels"
+        )
+    for n in summary["notes"]:
+        print(f"note: {n}")
+    print(
+        f"wrote {out}/: composite.png depth.png depth_color.png ({vmin:.0f}–{vmax:.0f} mm) "
+        f"{' '.join(summary['files'])} cloud.ply overhead.png summary.json"
+    )
+    return 0
+
+
+def _summary(
+    args: argparse.Namespace,
+    stack: Any,
+    stack_path: Path,
+    which: str,
+    depth: np.ndarray,
+    maps: dict[str, np.ndarray],
+    composite: np.ndarray,
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray | None]:
+    """summary.json's description of the run's maps and cloud, and the cloud itself."""
+    from . import cloud
+
     h, w = depth.shape
     notes: list[str] = []
     K = _intrinsics(stack.camera, w, h, args.assume_hfov_deg, notes)
@@ -85,94 +149,117 @@ def cmd_depth(args: argparse.Namespace) -> int:
         depth, K, colors=composite, stride=stride, max_points=args.max_points or None
     )
     # depth.npy is the chosen map; the other one only when asked (--both-maps): no duplicate copy.
+    fills = maps["dense"] is not maps["sparse"]
     files = {"depth.npy": which}
     if args.both_maps:
         files.update({"depth_sparse.npy": "sparse"} if which == "dense" else {})
         files.update({"depth_dense.npy": "dense"} if which == "sparse" and fills else {})
-    rng = (float(np.nanmin(depth)), float(np.nanmax(depth))) if np.isfinite(depth).any() else None
-    fill = float(np.isfinite(depth).mean())
+    known = np.isfinite(depth)
+    rng = [float(np.nanmin(depth)), float(np.nanmax(depth))] if known.any() else None
     summary: dict[str, Any] = {
         "modar_version": __version__,
         "stack": str(stack_path),
         "frames": len(stack),
         "size": [w, h],
         "focus_distances_mm": [round(float(d), 3) for d in stack.distances_mm],
-        "method": run_method.to_json(),  # as run: the window resolved for the frames' noise
+        "method": None,
         "output": which,
         "files": files,
-        "registration": None if registration is None else registration.to_json(),
-        "fill_rate": fill,
-        "fill_rate_sparse": float(np.isfinite(sparse).mean()),
-        "depth_range_mm": list(rng) if rng else None,
+        "registration": None,
+        "fill_rate": float(known.mean()),
+        "fill_rate_sparse": float(np.isfinite(maps["sparse"]).mean()),
+        "depth_range_mm": rng,
         "depth_color_range_mm": None,  # set when depth_color.png is written
         "colormap": args.colormap,
         "points": int(len(points)),
         "intrinsics": K.tolist(),
-        "timings_s": {
-            **{k: round(v, 4) for k, v in timings.items()},
-            "depth_s": round(t_depth, 4),
-        },
+        "timings_s": {},
         "notes": notes,
     }
+    return summary, points, colors
+
+
+def _ground_truth(
+    summary: dict[str, Any],
+    stack: Any,
+    registration: Any,
+    depth: np.ndarray,
+    maps: dict[str, np.ndarray],
+    fills: bool,
+) -> None:
+    """The maps against the stack's ground truth, into ``summary`` (before any file is written:
+    a bad truth costs no file)."""
+    from .metrics import evaluate
+    from .register import reference_truth
+
     gt = stack.ground_truth()
-    if gt is not None:  # evaluated before the first output is written: a bad truth costs no file
-        truth = reference_truth(gt, stack, registration)
-        dist = list(stack.distances_mm)
-        summary["ground_truth"] = evaluate(depth, truth, dist)
-        summary["ground_truth"]["median_plane_spacing_mm"] = float(
-            np.median(np.diff(stack.distances_mm))
-        )
-        summary["ground_truth_sparse"] = evaluate(sparse, truth, dist)
-        if fills:
-            summary["ground_truth_dense"] = evaluate(dense, truth, dist)
-    with outputs:  # into a staging sibling, moved into place as one set once every file is in
+    if gt is None:
+        return
+    truth = reference_truth(gt, stack, registration)
+    dist = list(stack.distances_mm)
+    summary["ground_truth"] = evaluate(depth, truth, dist)
+    summary["ground_truth"]["median_plane_spacing_mm"] = float(np.median(np.diff(dist)))
+    summary["ground_truth_sparse"] = evaluate(maps["sparse"], truth, dist)
+    if fills:
+        summary["ground_truth_dense"] = evaluate(maps["dense"], truth, dist)
 
-        def save_npy(name: str, arr: np.ndarray) -> None:
-            write_npy(outputs.file(name), arr.astype(np.float32, copy=False))
 
-        cloud.write_ply(outputs.file("cloud.ply"), points, colors)
-        cloud.write_png(outputs.file("composite.png"), composite)
-        cloud.write_depth_png(outputs.file("depth.png"), depth)
-        # depth.npy / depth.png are the chosen map; both maps are kept beside them.
-        save_npy("depth.npy", depth)
-        for name, kind in files.items():
-            if name != "depth.npy":
-                save_npy(name, sparse if kind == "sparse" else dense)
-        vmin, vmax = cloud.write_depth_color_png(
-            outputs.file("depth_color.png"),
-            depth,
-            vmin_mm=args.vmin,
-            vmax_mm=args.vmax,
-            colormap=args.colormap,
-        )
-        cloud.write_png(outputs.file("overhead.png"), cloud.overhead_image(points, colors))
-        summary["depth_color_range_mm"] = [vmin, vmax]
-        summary["timings_s"]["export_s"] = round(time.perf_counter() - t1, 4)
-        summary["outputs"] = outputs.files() + ["summary.json"]  # exactly this run's files
-        _write_json(outputs.file("summary.json"), summary)
+#: Threads that write ``modar depth``'s files: the PNG encoders and the file writes release the
+#: GIL, so two write side by side (the composite, the two depth pictures and the cloud). The
+#: composite starts as soon as the peak is fitted, while the fill runs.
+WRITERS = 2
 
-    print(
-        f"{len(stack)} frames {w}×{h}, method {method.name} ({method.measure.kind}, {which}): fill "
-        f"rate {fill:.1%}, depth "
-        + (f"{rng[0]:.0f} … {rng[1]:.0f} mm" if rng else "none")
-        + f", {t_depth:.2f} s"
+
+def _write_files(
+    outputs: Any,
+    pool: Any,
+    args: argparse.Namespace,
+    maps: dict[str, np.ndarray],
+    encoded: dict[str, Any],
+    points: np.ndarray,
+    colors: np.ndarray | None,
+) -> tuple[float, float]:
+    """Every file but summary.json into the output set, on the writer threads (``encoded``: files
+    whose bytes are being made already); returns the colour range of depth_color.png. Every
+    write is done (or one has failed, raised here) before this returns, so that the set is
+    committed whole or not at all."""
+    from . import cloud
+    from .stack import atomic_write_bytes, write_npy
+
+    depth = maps["depth.npy"]  # depth.npy / depth.png are the chosen map
+    color = pool.submit(
+        cloud.write_depth_color_png,
+        outputs.file("depth_color.png"),
+        depth,
+        vmin_mm=args.vmin,
+        vmax_mm=args.vmax,
+        colormap=args.colormap,
     )
-    if gt is not None:
-        e = summary["ground_truth"]
-        if e["mae_mm"] is not None:
-            print(
-                f"against ground truth: MAE {e['mae_mm']:.1f} mm ({e['mae_planes']:.2f} plane spacings), "
-                f"RMSE {e['rmse_mm']:.1f} mm, "
-                f"AbsRel {e['absrel']:.3f} over {e['coverage']:.1%} of pixels"
+    jobs = [
+        color,
+        pool.submit(cloud.write_depth_png, outputs.file("depth.png"), depth),
+        pool.submit(cloud.write_ply, outputs.file("cloud.ply"), points, colors),
+        pool.submit(
+            lambda: cloud.write_png(
+                outputs.file("overhead.png"), cloud.overhead_image(points, colors)
             )
-    for n in notes:
-        print(f"note: {n}")
-    print(
-        f"wrote {out}/: composite.png depth.png depth_color.png ({vmin:.0f}–{vmax:.0f} mm) {' '.join(files)} "
-        "cloud.ply "
-        "overhead.png summary.json"
-    )
-    return 0
+        ),
+    ]
+    jobs += [
+        pool.submit(write_npy, outputs.file(name), m.astype(np.float32, copy=False))
+        for name, m in maps.items()
+    ]
+    jobs += [
+        pool.submit(lambda n=name, b=made: atomic_write_bytes(outputs.file(n), b.result()))
+        for name, made in encoded.items()
+    ]
+    failed = None
+    for job in jobs:  # wait for every job: none may still write when the set is committed
+        if job.exception() is not None and failed is None:
+            failed = job.exception()
+    if failed is not None:
+        raise failed
+    return color.result()
 
 
 def _chosen_map(args: argparse.Namespace, result: Any) -> tuple[str, np.ndarray]:

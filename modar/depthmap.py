@@ -53,7 +53,8 @@ class DepthResult:
     """What ``refine`` returns. ``depth_mm``: the method's output (dense when it fills, else
     sparse; float32 mm, NaN = unknown); ``sparse_mm``: measured pixels only; ``index``: plane
     index behind ``depth_mm``; ``valid``: the measured pixels; ``peak_db``: each peak over its
-    curve's mean."""
+    curve's mean (inf, a read-only view, when the sweep kept no curve sum: a one-shot
+    :func:`~modar.pipeline.depth_from_stack` whose selection does not read it)."""
 
     depth_mm: np.ndarray
     sparse_mm: np.ndarray

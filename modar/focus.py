@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 
-from .stripes import STRIPE_ROWS, halo_stripes
+from .stripes import STRIPE_ROWS, halo_stripes, stripes
 
 __all__ = [
     "FocusMeasure",
@@ -96,8 +96,16 @@ def noise_sigma(gray: np.ndarray) -> float:
         raise ValueError(
             f"noise_sigma: expected a gray H×W frame of at least 3×3, got shape {g.shape}"
         )
-    r = cv2.filter2D(g.astype(np.float32), cv2.CV_32F, _IMMERKAER, borderType=cv2.BORDER_REFLECT)
-    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.mean(np.abs(r[1:-1, 1:-1])))
+    src = g if g.dtype in (np.uint8, np.float32) else g.astype(np.float32)
+    # The interior's mean |I ⊛ N| in row stripes (each read with a row either side), in float64.
+    h, total = g.shape[0], 0.0
+    for rows in stripes(h - 2):
+        y0, y1 = rows.start + 1, rows.stop + 1  # interior rows y0 … y1 − 1
+        r = cv2.filter2D(
+            src[y0 - 1 : y1 + 1], cv2.CV_32F, _IMMERKAER, borderType=cv2.BORDER_REFLECT
+        )
+        total += float(np.abs(r[1:-1, 1:-1]).sum(dtype=np.float64))
+    return float(np.sqrt(np.pi / 2.0) / 6.0 * total / ((h - 2) * (g.shape[1] - 2)))
 
 
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)

@@ -21,6 +21,7 @@ __all__ = [
     "write_npy",
     "read_image",
     "write_image",
+    "encode_image",
     "IMAGE_SUFFIXES",
 ]
 
@@ -130,6 +131,13 @@ def read_image(
 
 def write_image(path: str | os.PathLike, image: np.ndarray, *, jpeg_quality: int = 95) -> None:
     """Write an RGB or gray uint8/uint16 image atomically; the format follows the suffix."""
+    atomic_write_bytes(path, encode_image(path, image, jpeg_quality=jpeg_quality))
+
+
+def encode_image(path: str | os.PathLike, image: np.ndarray, *, jpeg_quality: int = 95) -> bytes:
+    """The bytes :func:`write_image` writes to ``path`` (its suffix names the format), so that an
+    image can be encoded before its file may be written (``modar depth``: the composite, while
+    the depth map is computed)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in IMAGE_SUFFIXES:
@@ -163,7 +171,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, jpeg_quality: int
     ok, buf = cv2.imencode(suffix, image, params)
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode the image")
-    atomic_write_bytes(path, buf.tobytes())
+    return buf.tobytes()
 
 
 # --------------------------------------------------------------------------- metadata blocks

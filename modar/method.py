@@ -156,8 +156,11 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
 def for_frame(method: str | Method, image: np.ndarray) -> Method:
     """``method`` resolved for frames like ``image`` (the sweep's first, as recorded): its energy
     window adapted to their noise (:func:`adapt_to_noise`). One rule for the CLI, the viewer and
-    the benchmarks."""
-    return adapt_to_noise(method, noise_sigma(to_gray(image)))
+    the benchmarks. A method that does not adapt comes back as it is, with no noise estimate."""
+    m = get_method(method)
+    if m.measure.kind != "laplacian-energy" or not m.measure.noise_adaptive:
+        return m
+    return adapt_to_noise(m, noise_sigma(to_gray(image)))
 
 
 def get_method(method: str | Method) -> Method:

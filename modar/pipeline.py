@@ -48,16 +48,23 @@ __all__ = [
 
 
 def accumulator(
-    method: str | Method = "default", *, key: Any = None, n_frames: int | None = None
+    method: str | Method = "default",
+    *,
+    key: Any = None,
+    n_frames: int | None = None,
+    curve_sum: bool = True,
 ) -> FocusAccumulator:
     """Step 3's running best with the trackers ``method``'s stages need. ``key`` names the sweep
     (its frames); the state's key adds the measure, so equal keys mean equal states. A sweep
     that knows its length (``n_frames``) lets a short one keep every plane's codes, the smaller
-    store (:class:`~modar.sweep.Neighbours`)."""
+    store (:class:`~modar.sweep.Neighbours`). ``curve_sum=False``: no focus-curve sum (4 bytes a
+    pixel), for a one-shot run whose selection does not read the peak's dB."""
     m = get_method(method)
     k = m.peak.neighbours
-    trackers = ([Neighbours(k, n_frames)] if k else []) + [CurveSum()]
-    return FocusAccumulator(trackers=trackers, key=(key or uuid.uuid4().hex, m.measure, k))
+    trackers = ([Neighbours(k, n_frames)] if k else []) + ([CurveSum()] if curve_sum else [])
+    return FocusAccumulator(
+        trackers=trackers, key=(key or uuid.uuid4().hex, m.measure, k, curve_sum)
+    )
 
 
 def measure_frame(
@@ -75,6 +82,7 @@ def sweep(
     *,
     key: Any = None,
     progress: Callable[[int, int], None] | None = None,
+    curve_sum: bool = True,
 ) -> FocusState:
     """Steps 1–3: every frame measured and folded into the running best, one at a time. A
     noise-adaptive measure takes its window from the first frame's noise (the state's key and
@@ -90,7 +98,8 @@ def sweep(
         like = image.dtype
         if acc is None:
             m = for_frame(m, image)
-            acc, measure = accumulator(m, key=key, n_frames=total), make_measure(m.measure)
+            acc = accumulator(m, key=key, n_frames=total, curve_sum=curve_sum)
+            measure = make_measure(m.measure)
         # 2. focus measure and 3. running best, stripe by stripe (no full-frame response)
         acc.add_frame(image, measure, distances_mm[n])
         del image  # not held while the next frame is read
@@ -111,12 +120,14 @@ def refine(
     *,
     memo: Memo | None = None,
     release: bool = False,
+    after_peak: Callable[[FocusState], None] | None = None,
 ) -> DepthResult:
     """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``).
     ``release``: a one-shot run (the CLI) — the state is spent: each of its arrays is dropped
     from it as soon as no later stage reads it (the neighbour codes after the peak fit, the
     running best and the curve's sum after the selection), so that the fill and index → mm run
-    without them; only ``composite`` and ``distances_mm`` remain."""
+    without them; only ``composite`` and ``distances_mm`` remain. ``after_peak(state)`` is told
+    once the peak is fitted (and the codes dropped): the CLI starts writing the composite then."""
     m = get_method(method)
     made = getattr(state, "method", None)
     if made is not None and m.measure.noise_adaptive and made.measure.kind == m.measure.kind:
@@ -125,6 +136,8 @@ def refine(
     peak = memo.run(fit_peak, state, m.peak)  # 4. peak and threshold
     if release:
         _release(state, "neighbours", "planes")
+    if after_peak is not None:
+        after_peak(state)
     valid = memo.run(select, state, peak, m.select)
     if release:
         _release(state, "sum", "best", "index")  # the fill reads the composite only
@@ -154,19 +167,23 @@ def depth_from_stack(
     method: str | Method = "default",
     *,
     progress: Callable[[int, int], None] | None = None,
+    after_peak: Callable[[FocusState], None] | None = None,
 ) -> tuple[DepthResult, Any]:
     """All six steps on a :class:`~modar.stack.FocalStack` (frames read one at a time), with the
-    frames registered first as the method says; returns the result and the registration."""
+    frames registered first as the method says; returns the result and the registration.
+    ``after_peak``: see :func:`refine` (the state's composite is final then)."""
     from .prefetch import prefetched
     from .register import register_stack, warp_frames
 
     m = get_method(method)
     reg = register_stack(stack, m.measure.registration)
-    # The noise of the first frame as recorded: a registration's resampling smooths it.
-    m = for_frame(m, stack.image(0))
+    if reg is not None:  # the noise of the first frame as recorded: a registration smooths it
+        m = for_frame(m, stack.image(0))  # (unregistered, the sweep resolves it on that frame)
     frames = prefetched(warp_frames(stack.iter_images(), reg))  # decoded one ahead, on a thread
-    state = sweep(frames, list(stack.distances_mm), m, progress=progress)
-    return refine(state, m, release=True), reg
+    # One shot: the focus curve's sum only when the selection reads the peak's dB.
+    need_sum = m.select.min_peak_db > 0
+    state = sweep(frames, list(stack.distances_mm), m, progress=progress, curve_sum=need_sum)
+    return refine(state, m, release=True, after_peak=after_peak), reg
 
 
 def depth_from_focus(

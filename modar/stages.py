@@ -196,8 +196,8 @@ def fit_peak(state: FocusState, config: PeakConfig) -> Peak:
 def _peak_db(state: FocusState) -> np.ndarray:
     """The winner over its focus curve's mean, dB (inf without the curve's sum; 0 where undefined)."""
     total = state.extras.get("sum")
-    if total is None:
-        return np.full(state.shape, np.inf, np.float32)
+    if total is None:  # a read-only view of one value, not a map
+        return np.broadcast_to(np.float32(np.inf), state.shape)
     peak_db = np.empty(state.shape, np.float32)
     for rows in stripes(state.shape[0]):
         mean = total[rows] / np.float32(state.n_frames)

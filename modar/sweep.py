@@ -47,8 +47,9 @@ class FocusState:
     index : uint8 or uint16 H×W, the frame index of the strongest response.
     composite : H×W(×3) or None, the winning frame's pixels.
     distances_mm : focus distance of each plane, increasing.
-    extras : what the trackers kept, by name (``"neighbours"``: uint16 (2K+1)×H×W log codes of the
-        responses of planes index−K … index+K, 0 where there is no such plane — :func:`decode_log`;
+    extras : what the trackers kept, by name (``"neighbours"``: uint16 2K×H×W log codes of the
+        responses of planes index−K … index−1, index+1 … index+K, 0 where there is no such
+        plane — :func:`decode_log`;
         or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane — read either
         through :func:`neighbour_window`; ``"sum"``: float32 H×W).
     key : hashable; equal keys mean equal states (the sweep's identity and its measure).
@@ -126,14 +127,14 @@ class Neighbours:
 
     * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint16,
       one encode per frame and nothing else; the state holds them as ``extras["planes"]``.
-    * otherwise the window of the winner: 2k+1 planes (index−k … index+k) and a ring of the last
-      ``k`` frames' codes (slot ``n mod k``), 3k+1 planes whatever the sweep's length; the state
-      holds the window as ``extras["neighbours"]``. A new winner takes the ring as its planes
-      before; the planes after are filled in as their frames arrive (``index == n − j``),
-      overwriting what an earlier winner left — what no frame overwrote lies past the sweep's
-      end and is blanked once, in :meth:`result`.
+    * otherwise the window of the winner: 2k planes (index−k … index−1, index+1 … index+k) and a
+      ring of the last ``k`` frames' codes (slot ``n mod k``), 3k planes whatever the sweep's
+      length; the state holds the window as ``extras["neighbours"]``. A new winner takes the ring
+      as its planes before; the planes after are filled in as their frames arrive (``index ==
+      n − j``), overwriting what an earlier winner left — what no frame overwrote lies past the
+      sweep's end and is blanked once, in :meth:`result`.
 
-    Either way the memory is at most 3k+1 uint16 planes, whatever the number of frames; the
+    Either way the memory is ``2·min(n, 3k)`` bytes a pixel, whatever the number of frames; the
     temporaries are a stripe (:mod:`modar.stripes`).
     """
 
@@ -158,8 +159,8 @@ class Neighbours:
         if self.every_plane:
             self._planes = np.zeros((self.n_frames, *shape), np.uint16)
             return
-        # Planes index−k … index+k in one array, so that the result needs no stacking copy.
-        self._planes = np.zeros((2 * self.k + 1, *shape), np.uint16)
+        # Planes index−k … index−1, index+1 … index+k in one array (no stacking copy at the end).
+        self._planes = np.zeros((2 * self.k, *shape), np.uint16)
         self._ring = np.zeros((self.k, *shape), np.uint16)  # frame m's codes in slot m mod k
         self._mask = np.empty((rows, shape[1]), np.uint8)
 
@@ -180,13 +181,13 @@ class Neighbours:
         mask = self._mask[:r]
         for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
             cv2.compare(index, n - j, cv2.CMP_EQ, dst=mask)
-            cv2.copyTo(code, mask, planes[k + j][rows])
+            cv2.copyTo(code, mask, planes[k - 1 + j][rows])
 
     def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
-        """Every plane's codes (n×H×W, near to far), or the window: uint16 (2k+1)×H×W codes of
-        planes index−k … index+k (0: no such plane; the middle, the winner itself, is 0 too: its
-        response is the state's ``best``). ``copy=False`` hands over the tracker's own array
-        (the sweep is over) and frees the ring."""
+        """Every plane's codes (n×H×W, near to far), or the window: uint16 2k×H×W codes of planes
+        index−k … index−1, index+1 … index+k (0: no such plane; the winner's own response is the
+        state's ``best``). ``copy=False`` hands over the tracker's own array (the sweep is over)
+        and frees the ring."""
         assert self._planes is not None
         out = self._planes.copy() if copy else self._planes
         if not self.every_plane:
@@ -197,7 +198,7 @@ class Neighbours:
                 m = mask[: rows.stop - rows.start]
                 for j in range(1, self.k + 1):  # no such plane: a stale value
                     cv2.compare(index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
-                    np.putmask(out[self.k + j][rows], m, 0)
+                    np.putmask(out[self.k - 1 + j][rows], m, 0)
         return out[::-1] if flip else out
 
 
@@ -207,8 +208,14 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     sweep kept no neighbours, or fewer than ``k`` on each side."""
     window = state.extras.get("neighbours")
     if window is not None:
-        mid = (window.shape[0] - 1) // 2
-        return None if mid < k else window[mid - k : mid + k + 1, rows]
+        half = window.shape[0] // 2
+        if half < k:
+            return None
+        stripe = window[:, rows]
+        out = np.zeros((2 * k + 1, *stripe.shape[1:]), np.uint16)  # the winner's slot stays 0
+        out[:k] = stripe[half - k : half]
+        out[k + 1 :] = stripe[half : half + k]
+        return out
     planes = state.extras.get("planes")
     if planes is None:
         return None

@@ -121,7 +121,7 @@ def test_a_run_killed_while_writing_leaves_the_previous_set_whole(
 
     def killed(path, image):
         calls.append(path)
-        if len(calls) == 2:  # composite.png written, overhead.png not: Ctrl-C / SIGTERM
+        if len(calls) == 1:  # overhead.png not written, the others on their way: Ctrl-C / SIGTERM
             raise KeyboardInterrupt
         real(path, image)
 

@@ -111,12 +111,13 @@ def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
         key="gauss",
     )
     k = 1 if model == "gauss3" else 5
-    nb = np.zeros((2 * k + 1, 1, peaks.size), np.uint16)
+    nb = np.zeros((2 * k, 1, peaks.size), np.uint16)  # planes index−k … index−1, index+1 … index+k
     for x in range(peaks.size):
         w = int(values[:, x].argmax())
         for j in range(-k, k + 1):
             if j and 0 <= w + j < planes.size:
-                nb[j + k, 0, x] = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
+                slot = j + k if j < 0 else j + k - 1
+                nb[slot, 0, x] = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
     st.extras["neighbours"] = nb
     peak = fit_peak(st, PeakConfig(model))
     # The samples are kept as logs in steps of 1/256: a few thousandths of a plane.
