@@ -119,7 +119,11 @@ def read_json(
                 raise error(
                     f"{path}: {size} bytes is too large for a JSON file here (at most {max_bytes})"
                 )
-            data = fh.read(max_bytes + 1)  # a file that grows meanwhile is still bounded
+            # What the file holds (read(n) allocates n bytes up front), and a file that grows
+            # meanwhile is still bounded.
+            data = fh.read(min(size, max_bytes) + 1)
+            if len(data) > size:
+                data += fh.read(max_bytes + 1 - len(data))
     except FileNotFoundError:
         raise error(f"{path}: not found") from None
     except IsADirectoryError:
