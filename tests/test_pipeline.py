@@ -9,7 +9,7 @@ import pytest
 
 from modar.memo import Memo
 from modar.method import PRESETS, Method
-from modar.pipeline import depth_from_focus, index_to_mm, refine, sweep
+from modar.pipeline import depth_from_focus, depth_from_stack, index_to_mm, refine, sweep
 from modar.stages import (
     FillConfig,
     Peak,
@@ -472,3 +472,32 @@ def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
             st = acc.state(copy=False)
             assert list(st.extras) == [tracker.name]
             np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)
+
+
+def test_a_one_shot_refine_gives_the_same_map_and_spends_the_state(slanted) -> None:
+    """release=True (the CLI's path) drops each array once no stage reads it; the result is the same."""
+    m = PRESETS["default"]
+    frames, dist = list(slanted.iter_images()), list(slanted.distances_mm)
+    kept = refine(sweep(frames, dist, m), m)
+    state = sweep(frames, dist, m)
+    told = []
+    spent = refine(state, m, release=True, after_peak=lambda st: told.append(sorted(st.extras)))
+    np.testing.assert_array_equal(spent.depth_mm, kept.depth_mm)
+    np.testing.assert_array_equal(spent.sparse_mm, kept.sparse_mm)
+    assert told == [["sum"]]  # the codes were gone when the peak was fitted
+    assert state.best is None and state.index is None and not state.extras
+    assert state.composite is not None  # what the result hands on
+
+
+def test_a_sweep_without_the_curve_sum_refines_alike_unless_the_selection_reads_it(slanted) -> None:
+    m = PRESETS["default"]
+    frames, dist = list(slanted.iter_images()), list(slanted.distances_mm)
+    with_sum, without = sweep(frames, dist, m), sweep(frames, dist, m, curve_sum=False)
+    assert "sum" in with_sum.extras and "sum" not in without.extras
+    r = refine(without, m)
+    np.testing.assert_array_equal(r.depth_mm, refine(with_sum, m).depth_mm)
+    assert np.isinf(r.peak_db).all() and not r.peak_db.flags.writeable  # a view, not a map
+    strict = m.replace(select__min_peak_db=3.0)
+    d, _ = depth_from_stack(slanted, strict)  # keeps the sum because the selection reads it
+    assert np.isfinite(d.peak_db).any()
+    np.testing.assert_array_equal(d.depth_mm, refine(sweep(frames, dist, strict), strict).depth_mm)
