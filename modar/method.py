@@ -36,9 +36,21 @@ MEASURE_KINDS = ("log", "laplacian-energy")
 def make_measure(config: MeasureConfig) -> Callable[[np.ndarray], np.ndarray]:
     """Step 2 as a function ``gray -> float32 response`` (gray levels; energy: squared)."""
     if config.kind == "log":
-        log = LoG(config.sigma_px)
-        return lambda gray: log(gray).astype(np.float32) * np.float32(1.0 / log.scale)
+        return _GrayLevels(LoG(config.sigma_px))
     return LaplacianEnergy(config.window_sigma_px, sigma=config.sigma_px)
+
+
+class _GrayLevels:
+    """A measure's response as float32 in gray levels (``/ scale``), with the measure's halo."""
+
+    def __init__(self, measure: LoG) -> None:
+        self.measure = measure
+        self.halo = measure.halo
+
+    def __call__(self, gray: np.ndarray) -> np.ndarray:
+        out = self.measure(gray).astype(np.float32)
+        out *= np.float32(1.0 / self.measure.scale)  # in place: one float copy, not two
+        return out
 
 
 @dataclass(frozen=True)
@@ -144,8 +156,11 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
 def for_frame(method: str | Method, image: np.ndarray) -> Method:
     """``method`` resolved for frames like ``image`` (the sweep's first, as recorded): its energy
     window adapted to their noise (:func:`adapt_to_noise`). One rule for the CLI, the viewer and
-    the benchmarks."""
-    return adapt_to_noise(method, noise_sigma(to_gray(image)))
+    the benchmarks. A method that does not adapt comes back as it is, with no noise estimate."""
+    m = get_method(method)
+    if m.measure.kind != "laplacian-energy" or not m.measure.noise_adaptive:
+        return m
+    return adapt_to_noise(m, noise_sigma(to_gray(image)))
 
 
 def get_method(method: str | Method) -> Method:

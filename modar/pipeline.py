@@ -47,13 +47,24 @@ __all__ = [
 ]
 
 
-def accumulator(method: str | Method = "default", *, key: Any = None) -> FocusAccumulator:
+def accumulator(
+    method: str | Method = "default",
+    *,
+    key: Any = None,
+    n_frames: int | None = None,
+    curve_sum: bool = True,
+) -> FocusAccumulator:
     """Step 3's running best with the trackers ``method``'s stages need. ``key`` names the sweep
-    (its frames); the state's key adds the measure, so equal keys mean equal states."""
+    (its frames); the state's key adds the measure, so equal keys mean equal states. A sweep
+    that knows its length (``n_frames``) lets a short one keep every plane's codes, the smaller
+    store (:class:`~modar.sweep.Neighbours`). ``curve_sum=False``: no focus-curve sum (4 bytes a
+    pixel), for a one-shot run whose selection does not read the peak's dB."""
     m = get_method(method)
     k = m.peak.neighbours
-    trackers = ([Neighbours(k)] if k else []) + [CurveSum()]
-    return FocusAccumulator(trackers=trackers, key=(key or uuid.uuid4().hex, m.measure, k))
+    trackers = ([Neighbours(k, n_frames)] if k else []) + ([CurveSum()] if curve_sum else [])
+    return FocusAccumulator(
+        trackers=trackers, key=(key or uuid.uuid4().hex, m.measure, k, curve_sum)
+    )
 
 
 def measure_frame(
@@ -71,6 +82,7 @@ def sweep(
     *,
     key: Any = None,
     progress: Callable[[int, int], None] | None = None,
+    curve_sum: bool = True,
 ) -> FocusState:
     """Steps 1–3: every frame measured and folded into the running best, one at a time. A
     noise-adaptive measure takes its window from the first frame's noise (the state's key and
@@ -86,9 +98,11 @@ def sweep(
         like = image.dtype
         if acc is None:
             m = for_frame(m, image)
-            acc, measure = accumulator(m, key=key), make_measure(m.measure)
-        response = measure_frame(image, measure, m.measure)  # 2. focus measure
-        acc.add(response, image, distances_mm[n])  # 3. running best
+            acc = accumulator(m, key=key, n_frames=total, curve_sum=curve_sum)
+            measure = make_measure(m.measure)
+        # 2. focus measure and 3. running best, stripe by stripe (no full-frame response)
+        acc.add_frame(image, measure, distances_mm[n])
+        del image  # not held while the next frame is read
         if progress is not None:
             progress(acc.n_frames, total)
     if acc is None or acc.n_frames != total:
@@ -101,23 +115,51 @@ def sweep(
 
 
 def refine(
-    state: FocusState, method: str | Method = "default", *, memo: Memo | None = None
+    state: FocusState,
+    method: str | Method = "default",
+    *,
+    memo: Memo | None = None,
+    release: bool = False,
+    after_peak: Callable[[FocusState], None] | None = None,
 ) -> DepthResult:
-    """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``)."""
+    """Steps 4–6 from a sweep's state (cheap to rerun with other thresholds through ``memo``).
+    ``release``: a one-shot run (the CLI) — the state is spent: each of its arrays is dropped
+    from it as soon as no later stage reads it (the neighbour codes after the peak fit, the
+    running best and the curve's sum after the selection), so that the fill and index → mm run
+    without them; only ``composite`` and ``distances_mm`` remain. ``after_peak(state)`` is told
+    once the peak is fitted (and the codes dropped): the CLI starts writing the composite then."""
     m = get_method(method)
     made = getattr(state, "method", None)
     if made is not None and m.measure.noise_adaptive and made.measure.kind == m.measure.kind:
         m = m.replace(measure=made.measure)  # report the window the sweep resolved for these frames
     memo = Memo() if memo is None else memo
     peak = memo.run(fit_peak, state, m.peak)  # 4. peak and threshold
+    if release:
+        _release(state, "neighbours", "planes")
+    if after_peak is not None:
+        after_peak(state)
     valid = memo.run(select, state, peak, m.select)
+    if release:
+        _release(state, "sum", "best", "index")  # the fill reads the composite only
     index = memo.run(fill, state, peak, valid, m.fill)
     depth = index_to_mm(index, state.distances_mm)  # 5. index → setting → distance; 6. depth map
-    sparse = index_to_mm(np.where(valid, peak.index, np.float32(np.nan)), state.distances_mm)
+    # Without a fill the depth map is the measured pixels' map: one array for both.
+    sparse = (
+        depth if m.fill.kind == "none" else index_to_mm(peak.index, state.distances_mm, valid=valid)
+    )
     timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select", "fill")}
     return DepthResult(
         depth, sparse, index, valid, peak.peak_db, state.composite, state.distances_mm, m, timings
     )
+
+
+def _release(state: FocusState, *names: str) -> None:
+    """Drop arrays of a spent state (a one-shot refine): its extras, or its ``best`` / ``index``."""
+    for name in names:
+        if name in ("best", "index"):
+            setattr(state, name, None)
+        else:
+            state.extras.pop(name, None)
 
 
 def depth_from_stack(
@@ -125,19 +167,23 @@ def depth_from_stack(
     method: str | Method = "default",
     *,
     progress: Callable[[int, int], None] | None = None,
+    after_peak: Callable[[FocusState], None] | None = None,
 ) -> tuple[DepthResult, Any]:
     """All six steps on a :class:`~modar.stack.FocalStack` (frames read one at a time), with the
-    frames registered first as the method says; returns the result and the registration."""
+    frames registered first as the method says; returns the result and the registration.
+    ``after_peak``: see :func:`refine` (the state's composite is final then)."""
     from .prefetch import prefetched
     from .register import register_stack, warp_frames
 
     m = get_method(method)
     reg = register_stack(stack, m.measure.registration)
-    # The noise of the first frame as recorded: a registration's resampling smooths it.
-    m = for_frame(m, stack.image(0))
+    if reg is not None:  # the noise of the first frame as recorded: a registration smooths it
+        m = for_frame(m, stack.image(0))  # (unregistered, the sweep resolves it on that frame)
     frames = prefetched(warp_frames(stack.iter_images(), reg))  # decoded one ahead, on a thread
-    state = sweep(frames, list(stack.distances_mm), m, progress=progress)
-    return refine(state, m), reg
+    # One shot: the focus curve's sum only when the selection reads the peak's dB.
+    need_sum = m.select.min_peak_db > 0
+    state = sweep(frames, list(stack.distances_mm), m, progress=progress, curve_sum=need_sum)
+    return refine(state, m, release=True, after_peak=after_peak), reg
 
 
 def depth_from_focus(

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from .frames import as_frame
+from .stripes import STRIPE_ROWS, halo_stripes, stripes
 
 __all__ = [
     "FocusAccumulator",
@@ -32,6 +33,7 @@ __all__ = [
     "CurveSum",
     "encode_log",
     "decode_log",
+    "neighbour_window",
 ]
 
 
@@ -45,9 +47,11 @@ class FocusState:
     index : uint8 or uint16 H×W, the frame index of the strongest response.
     composite : H×W(×3) or None, the winning frame's pixels.
     distances_mm : focus distance of each plane, increasing.
-    extras : what the trackers kept, by name (``"neighbours"``: uint16 (2K+1)×H×W log codes of the
-        responses of planes index−K … index+K, 0 where there is no such plane — :func:`decode_log`;
-        ``"sum"``: float32 H×W).
+    extras : what the trackers kept, by name (``"neighbours"``: uint16 2K×H×W log codes of the
+        responses of planes index−K … index−1, index+1 … index+K, 0 where there is no such
+        plane — :func:`decode_log`;
+        or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane — read either
+        through :func:`neighbour_window`; ``"sum"``: float32 H×W).
     key : hashable; equal keys mean equal states (the sweep's identity and its measure).
     """
 
@@ -71,13 +75,22 @@ class FocusState:
 
 
 class Tracker(Protocol):
-    """An optional part of the running best: told of every frame after the winners moved."""
+    """An optional part of the running best: told of every frame, stripe by stripe, after the
+    winners of the stripe moved."""
 
     name: str
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None: ...
+    def start(self, shape: tuple[int, int]) -> None:
+        """Before the first frame: the frames' H×W."""
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray: ...
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        """Frame ``n`` over ``rows``: its response there, the pixels it won (uint8 mask) and the
+        running best's index after the update (both of the stripe only)."""
+
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
+        """What the state keeps; ``index`` is the running best's final index (sweep order)."""
 
 
 #: The neighbours' samples are kept as ``round(LOG_STEPS · (ln(response) + LOG_OFFSET))`` in uint16
@@ -110,56 +123,121 @@ def decode_log(codes: np.ndarray) -> np.ndarray:
 class Neighbours:
     """The responses of the ``k`` planes on each side of each pixel's winner, as log codes.
 
-    A ring of the last ``k`` responses gives the planes before a new winner; the planes after it
-    are filled in as their frames arrive (``index == n − j``), overwriting what an earlier winner
-    left — what no frame overwrote lies past the sweep's end and is blanked once, in
-    :meth:`result`. About 2k masked copies of uint16 per frame (:func:`encode_log`).
+    Two stores, one result for the peak fit (:func:`neighbour_window`):
+
+    * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint16,
+      one encode per frame and nothing else; the state holds them as ``extras["planes"]``.
+    * otherwise the window of the winner: 2k planes (index−k … index−1, index+1 … index+k) and a
+      ring of the last ``k`` frames' codes (slot ``n mod k``), 3k planes whatever the sweep's
+      length; the state holds the window as ``extras["neighbours"]``. A new winner takes the ring
+      as its planes before; the planes after are filled in as their frames arrive (``index ==
+      n − j``), overwriting what an earlier winner left — what no frame overwrote lies past the
+      sweep's end and is blanked once, in :meth:`result`.
+
+    Either way the memory is ``2·min(n, 3k)`` bytes a pixel, whatever the number of frames; the
+    temporaries are a stripe (:mod:`modar.stripes`).
     """
 
-    name = "neighbours"
-
-    def __init__(self, k: int) -> None:
+    def __init__(self, k: int, n_frames: int | None = None) -> None:
         if isinstance(k, bool) or int(k) != k or not 1 <= k <= 16:
             raise ValueError(f"neighbours: k must be an integer in 1 … 16, got {k!r}")
+        if n_frames is not None and (
+            isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 1
+        ):
+            raise ValueError(
+                f"neighbours: n_frames must be a positive integer or None, got {n_frames!r}"
+            )
         self.k = int(k)
-        self._ring: list[np.ndarray] = []  # codes of frames n−1, n−2, … n−k
-        self._before: list[np.ndarray] = []  # winner − 1 … winner − k
-        self._after: list[np.ndarray] = []  # winner + 1 … winner + k
-        self._mask: np.ndarray | None = None
+        self.n_frames = None if n_frames is None else int(n_frames)
+        self.every_plane = self.n_frames is not None and self.n_frames <= 3 * self.k
+        self.name = "planes" if self.every_plane else "neighbours"
+        self._planes: np.ndarray | None = None
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None:
-        if self._mask is None:
-            none = np.zeros(response.shape, np.uint16)
-            self._ring = [none.copy() for _ in range(self.k)]
-            # Planes index−k … index+k in one array, so that the result needs no stacking copy.
-            self._planes = np.zeros((2 * self.k + 1, *response.shape), np.uint16)
-            self._before = [self._planes[self.k - j] for j in range(1, self.k + 1)]
-            self._after = [self._planes[self.k + j] for j in range(1, self.k + 1)]
-            self._mask = np.empty(response.shape, np.uint8)
-            self._scratch = np.empty(response.shape, np.float32)
-            self._code = none.copy()
-        code = encode_log(response, out=self._code, scratch=self._scratch)
-        for j, after in enumerate(self._after, start=1):
-            if n - j < 0:
-                break
-            cv2.compare(index, n - j, cv2.CMP_EQ, dst=self._mask)
-            cv2.copyTo(code, self._mask, after)
-        for ring, before in zip(self._ring, self._before):
-            cv2.copyTo(ring, won, before)
-        self._index = index
-        # The oldest buffer of the ring takes this frame's codes (a swap, no copy).
-        self._code = self._ring.pop()
-        self._ring.insert(0, code)
+    def start(self, shape: tuple[int, int]) -> None:
+        rows = min(STRIPE_ROWS, shape[0])
+        self._scratch = np.empty((rows, shape[1]), np.float32)
+        if self.every_plane:
+            self._planes = np.zeros((self.n_frames, *shape), np.uint16)
+            return
+        # Planes index−k … index−1, index+1 … index+k in one array (no stacking copy at the end).
+        self._planes = np.zeros((2 * self.k, *shape), np.uint16)
+        self._ring = np.zeros((self.k, *shape), np.uint16)  # frame m's codes in slot m mod k
+        self._mask = np.empty((rows, shape[1]), np.uint8)
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray:
-        """uint16 (2k+1)×H×W codes of planes index−k … index+k (0: no such plane; the middle,
-        the winner itself, is 0 too: its response is the state's ``best``). ``copy=False`` hands
-        over the tracker's own array (the sweep is over)."""
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        r = rows.stop - rows.start
+        if self.every_plane:
+            if n >= self.n_frames:
+                raise ValueError(f"neighbours: frame {n} of a sweep of {self.n_frames} frames")
+            encode_log(response, out=self._planes[n][rows], scratch=self._scratch[:r])
+            return
+        k, planes, ring = self.k, self._planes, self._ring
+        for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
+            cv2.copyTo(ring[(n - j) % k][rows], won, planes[k - j][rows])
+        # Frame n−k's slot is free now: it takes this frame's codes.
+        code = encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
+        mask = self._mask[:r]
+        for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
+            cv2.compare(index, n - j, cv2.CMP_EQ, dst=mask)
+            cv2.copyTo(code, mask, planes[k - 1 + j][rows])
+
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
+        """Every plane's codes (n×H×W, near to far), or the window: uint16 2k×H×W codes of planes
+        index−k … index−1, index+1 … index+k (0: no such plane; the winner's own response is the
+        state's ``best``). ``copy=False`` hands over the tracker's own array (the sweep is over)
+        and frees the ring."""
+        assert self._planes is not None
         out = self._planes.copy() if copy else self._planes
-        last = self._index.astype(np.int32)
-        for j in range(1, self.k + 1):
-            out[self.k + j][last + j > n_frames - 1] = 0  # no such plane: a stale value
+        if not self.every_plane:
+            if not copy:
+                del self._ring
+            mask = np.empty_like(self._mask)
+            for rows in stripes(out.shape[1]):
+                m = mask[: rows.stop - rows.start]
+                for j in range(1, self.k + 1):  # no such plane: a stale value
+                    cv2.compare(index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
+                    np.putmask(out[self.k - 1 + j][rows], m, 0)
         return out[::-1] if flip else out
+
+
+def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
+    """uint16 (2k+1)×rows×W log codes of planes index−k … index+k over ``rows`` of a state (0: no
+    such plane or the winner itself), from either store of :class:`Neighbours`; ``None`` when the
+    sweep kept no neighbours, or fewer than ``k`` on each side."""
+    window = state.extras.get("neighbours")
+    if window is not None:
+        half = window.shape[0] // 2
+        if half < k:
+            return None
+        stripe = window[:, rows]
+        out = np.zeros((2 * k + 1, *stripe.shape[1:]), np.uint16)  # the winner's slot stays 0
+        out[:k] = stripe[half - k : half]
+        out[k + 1 :] = stripe[half : half + k]
+        return out
+    planes = state.extras.get("planes")
+    if planes is None:
+        return None
+    # One gather per offset from the stripe's planes between two zero planes (0 = no such plane):
+    # a flat take with the offset clipped into the zero planes needs no masks.
+    n = planes.shape[0]
+    index = state.index[rows]
+    r, w = index.shape
+    padded = np.zeros((n + 2, r, w), np.uint16)
+    padded[1 : n + 1] = planes[:, rows]
+    flat = padded.reshape(-1)
+    base = np.arange(r * w, dtype=np.intp).reshape(r, w)
+    at = np.empty((r, w), np.intp)
+    out = np.zeros((2 * k + 1, r, w), np.uint16)
+    for j in range(-k, k + 1):
+        if j:
+            np.add(index, np.intp(j + 1), out=at)
+            np.clip(at, 0, n + 1, out=at)
+            at *= r * w
+            at += base
+            np.take(flat, at, out=out[k + j], mode="clip")
+    return out
 
 
 class CurveSum:
@@ -170,18 +248,27 @@ class CurveSum:
     def __init__(self) -> None:
         self._sum: np.ndarray | None = None
 
-    def update(self, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray) -> None:
-        if self._sum is None:
-            self._sum = np.zeros(response.shape, np.float32)
-        cv2.add(self._sum, response, dst=self._sum, dtype=cv2.CV_32F)
+    def start(self, shape: tuple[int, int]) -> None:
+        self._sum = np.zeros(shape, np.float32)
 
-    def result(self, n_frames: int, flip: bool, copy: bool = True) -> np.ndarray:
+    def update(
+        self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
+    ) -> None:
+        total = self._sum[rows]
+        cv2.add(total, response, dst=total, dtype=cv2.CV_32F)
+
+    def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
         assert self._sum is not None
         return self._sum.copy() if copy else self._sum
 
 
 class FocusAccumulator:
     """Fold focus responses in, one frame at a time; keep the running best.
+
+    Each frame is folded in row stripes (:mod:`modar.stripes`): the masks are a stripe, and
+    :meth:`add_frame` measures the frame stripe by stripe too, so that no full-frame response,
+    gray copy or mask exists at any time — only the running best, the composite and what the
+    trackers keep.
 
     Parameters
     ----------
@@ -196,7 +283,7 @@ class FocusAccumulator:
     --------
     >>> acc = FocusAccumulator(trackers=[CurveSum()])
     >>> for image, d in zip(frames, distances):          # doctest: +SKIP
-    ...     acc.add(measure(to_gray(image)), image, d)
+    ...     acc.add_frame(image, measure, d)              # or acc.add(measure(to_gray(image)), image, d)
     >>> state = acc.state()                               # doctest: +SKIP
     """
 
@@ -211,9 +298,11 @@ class FocusAccumulator:
     def n_frames(self) -> int:
         return len(self.distances_mm)
 
-    def _check(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
-        n = self.n_frames
-        where = f"frame {n} ({distance_mm} mm)"
+    def _where(self, distance_mm: float) -> str:
+        return f"frame {self.n_frames} ({distance_mm} mm)"
+
+    def _check(self, shape: tuple[int, ...], image: np.ndarray | None, distance_mm: float) -> None:
+        n, where = self.n_frames, self._where(distance_mm)
         if not np.isfinite(distance_mm) or distance_mm <= 0:
             raise ValueError(f"{where}: focus distance must be positive and finite")
         d = self.distances_mm
@@ -223,17 +312,13 @@ class FocusAccumulator:
             raise ValueError(
                 f"{where}: frames must arrive in monotonic focus-distance order (previous {d[-1]} mm)"
             )
-        if response.ndim != 2 or response.dtype != np.float32:
+        if self._best is not None and tuple(shape) != self._best.shape:
             raise ValueError(
-                f"{where}: the focus response must be float32 H×W, got {response.dtype}{response.shape}"
+                f"{where}: shape {tuple(shape)} differs from the first frame's {self._best.shape}"
             )
-        if self._best is not None and response.shape != self._best.shape:
+        if image is not None and image.shape[:2] != tuple(shape):
             raise ValueError(
-                f"{where}: shape {response.shape} differs from the first frame's {self._best.shape}"
-            )
-        if image is not None and image.shape[:2] != response.shape:
-            raise ValueError(
-                f"{where}: image shape {image.shape} does not match its response {response.shape}"
+                f"{where}: image shape {image.shape} does not match its response {tuple(shape)}"
             )
         if self.keep_composite and image is None:
             raise ValueError(
@@ -249,45 +334,102 @@ class FocusAccumulator:
                 f"{self._composite.dtype}{self._composite.shape}"
             )
 
+    def _check_response(self, response: np.ndarray, distance_mm: float) -> None:
+        if response.ndim != 2 or response.dtype != np.float32:
+            raise ValueError(
+                f"{self._where(distance_mm)}: the focus response must be float32 H×W, got "
+                f"{response.dtype}{response.shape}"
+            )
+
     _composite: np.ndarray | None = None
     _taken = False
 
-    def add(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
-        """Fold one frame's focus response (float32 H×W) and its pixels in (normalised by
-        :func:`modar.frames.as_frame`: C order, uint8 / uint16 / float32, one dtype per sweep)."""
+    def _begin(self, shape: tuple[int, int], image: np.ndarray | None) -> np.ndarray | None:
+        """Checks done: the frame normalised, the arrays made on the first frame."""
         if self._taken:
             raise ValueError(
                 "this sweep's state was taken without a copy (state(copy=False)): start a new accumulator"
             )
-        response = np.asarray(response)
-        if image is not None:
-            like = None if self._composite is None else self._composite.dtype
-            image = as_frame(image, name=f"frame {self.n_frames}", like=like)
-        self._check(response, image, distance_mm)
-        n = self.n_frames
         if self._best is None:
-            self._best = np.full(response.shape, -np.inf, np.float32)
-            self._index = np.zeros(response.shape, np.uint8)
-            self._won = np.empty(response.shape, np.uint8)
-            self._const = np.empty(response.shape, np.uint8)
+            rows = min(STRIPE_ROWS, shape[0])
+            self._best = np.full(shape, -np.inf, np.float32)
+            self._index = np.zeros(shape, np.uint8)
+            self._won = np.empty((rows, shape[1]), np.uint8)  # masks of a stripe
+            self._const = np.empty((rows, shape[1]), np.uint8)
             if self.keep_composite:
                 self._composite = np.array(image, copy=True)
-        if n == 255:
-            self._index, self._const = (
-                self._index.astype(np.uint16),
-                np.empty(response.shape, np.uint16),
-            )
-        # Ties go to the nearer plane whichever way the sweep runs.
-        far_to_near = n >= 1 and distance_mm < self.distances_mm[0]
-        cv2.compare(response, self._best, cv2.CMP_GE if far_to_near else cv2.CMP_GT, dst=self._won)
-        cv2.max(response, self._best, dst=self._best)
+            for tracker in self.trackers:
+                tracker.start(shape)
+        if self.n_frames == 255:
+            self._index, self._const = self._index.astype(np.uint16), self._const.astype(np.uint16)
+        return image
+
+    def _fold(self, rows: slice, response: np.ndarray, image: np.ndarray | None, cmp: int) -> None:
+        """One stripe of frame ``n_frames``: the running best, its index, the composite, trackers."""
+        n, r = self.n_frames, rows.stop - rows.start
+        won, const, best, index = (
+            self._won[:r],
+            self._const[:r],
+            self._best[rows],
+            self._index[rows],
+        )
+        cv2.compare(response, best, cmp, dst=won)
+        cv2.max(response, best, dst=best)
         # Masked copies through OpenCV: numpy's where= is far slower on a random mask.
-        self._const.fill(n)
-        cv2.copyTo(self._const, self._won, self._index)
+        const.fill(n)
+        cv2.copyTo(const, won, index)
         if self._composite is not None:
-            cv2.copyTo(image, self._won, self._composite)
+            cv2.copyTo(image[rows], won, self._composite[rows])
         for tracker in self.trackers:
-            tracker.update(response, n, self._won, self._index)
+            tracker.update(rows, response, n, won, index)
+
+    def _compare(self, distance_mm: float) -> int:
+        # Ties go to the nearer plane whichever way the sweep runs.
+        far_to_near = self.n_frames >= 1 and distance_mm < self.distances_mm[0]
+        return cv2.CMP_GE if far_to_near else cv2.CMP_GT
+
+    def _frame(self, image: Any) -> np.ndarray | None:
+        if image is None:
+            return None
+        like = None if self._composite is None else self._composite.dtype
+        return as_frame(image, name=f"frame {self.n_frames}", like=like)
+
+    def add(self, response: np.ndarray, image: np.ndarray | None, distance_mm: float) -> None:
+        """Fold one frame's focus response (float32 H×W) and its pixels in (normalised by
+        :func:`modar.frames.as_frame`: C order, uint8 / uint16 / float32, one dtype per sweep)."""
+        response = np.asarray(response)
+        image = self._frame(image)
+        self._check_response(response, distance_mm)
+        self._check(response.shape, image, distance_mm)
+        image = self._begin(response.shape, image)
+        cmp = self._compare(distance_mm)
+        for rows in stripes(response.shape[0]):
+            self._fold(rows, response[rows], image, cmp)
+        self.distances_mm.append(float(distance_mm))
+
+    def add_frame(self, image: np.ndarray, measure: Any, distance_mm: float) -> None:
+        """Measure a frame (its luma, :func:`modar.focus.to_gray`) and fold it in, stripe by
+        stripe: ``measure`` runs on each stripe widened by its ``halo`` rows, which gives the
+        full-frame response exactly (the measures of :mod:`modar.focus` have one). A measure
+        without a ``halo`` runs on the whole frame."""
+        from .focus import to_gray
+
+        image = self._frame(image)
+        if image is None:
+            raise ValueError(f"{self._where(distance_mm)}: add_frame needs the frame's pixels")
+        halo = getattr(measure, "halo", None)
+        if halo is None:
+            self.add(measure(to_gray(image)), image, distance_mm)
+            return
+        shape = image.shape[:2]
+        self._check(shape, image, distance_mm)
+        cmp = self._compare(distance_mm)
+        for rows, src, crop in halo_stripes(shape[0], int(halo)):
+            response = measure(to_gray(image[src]))[crop]
+            self._check_response(response, distance_mm)
+            if rows.start == 0:
+                image = self._begin(shape, image)
+            self._fold(rows, response, image, cmp)
         self.distances_mm.append(float(distance_mm))
 
     def state(self, *, copy: bool = True) -> FocusState:
@@ -304,7 +446,7 @@ class FocusAccumulator:
         if flip:
             index = (n - 1 - index.astype(np.int32)).astype(index.dtype)
             distances = distances[::-1].copy()
-        extras = {t.name: t.result(n, flip, copy) for t in self.trackers}
+        extras = {t.name: t.result(n, flip, self._index, copy) for t in self.trackers}
         composite = None if self._composite is None else keep(self._composite)
         best = keep(self._best)
         if not copy:

@@ -9,7 +9,7 @@ import pytest
 
 from modar.memo import Memo
 from modar.method import PRESETS, Method
-from modar.pipeline import depth_from_focus, index_to_mm, refine, sweep
+from modar.pipeline import depth_from_focus, depth_from_stack, index_to_mm, refine, sweep
 from modar.stages import (
     FillConfig,
     Peak,
@@ -20,7 +20,15 @@ from modar.stages import (
     response_floor,
     select,
 )
-from modar.sweep import CurveSum, FocusAccumulator, FocusState, Neighbours, decode_log, encode_log
+from modar.sweep import (
+    CurveSum,
+    FocusAccumulator,
+    FocusState,
+    Neighbours,
+    decode_log,
+    encode_log,
+    neighbour_window,
+)
 
 
 def _stack(
@@ -62,17 +70,22 @@ def _curves(values: np.ndarray) -> list[np.ndarray]:
     ]
 
 
-def test_neighbours_are_the_winners_planes_both_ways() -> None:
+@pytest.mark.parametrize("n_frames", [None, 9])
+def test_neighbours_are_the_winners_planes_both_ways(n_frames) -> None:
+    """Both stores: the winner's window and ring (any sweep), every plane (a short known sweep)."""
     rng = np.random.default_rng(1)
     values = rng.random((9, 6)).astype(np.float32)
     for order in (range(9), range(8, -1, -1)):
-        acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(3), CurveSum()])
+        tracker = Neighbours(3, n_frames)
+        assert tracker.name == ("neighbours" if n_frames is None else "planes")
+        acc = FocusAccumulator(keep_composite=False, trackers=[tracker, CurveSum()])
         for i in order:
             acc.add(_curves(values)[i], None, 100.0 + i)
         st = acc.state()
         win = values.argmax(0)
         np.testing.assert_array_equal(st.index[0], win)
-        nb = decode_log(st.extras["neighbours"][:, 0, :])  # ln of the responses, NaN = no plane
+        codes = neighbour_window(st, 3, slice(0, 1))
+        nb = decode_log(codes[:, 0, :])  # ln of the responses, NaN = no plane
         for x in range(6):
             for j in range(-3, 4):
                 plane = win[x] + j
@@ -98,12 +111,13 @@ def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
         key="gauss",
     )
     k = 1 if model == "gauss3" else 5
-    nb = np.zeros((2 * k + 1, 1, peaks.size), np.uint16)
+    nb = np.zeros((2 * k, 1, peaks.size), np.uint16)  # planes index−k … index−1, index+1 … index+k
     for x in range(peaks.size):
         w = int(values[:, x].argmax())
         for j in range(-k, k + 1):
             if j and 0 <= w + j < planes.size:
-                nb[j + k, 0, x] = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
+                slot = j + k if j < 0 else j + k - 1
+                nb[slot, 0, x] = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
     st.extras["neighbours"] = nb
     peak = fit_peak(st, PeakConfig(model))
     # The samples are kept as logs in steps of 1/256: a few thousandths of a plane.
@@ -289,6 +303,32 @@ def test_prefetched_keeps_order_and_raises_where_the_source_did() -> None:
     early.close()  # a consumer that stops early stops the producer
 
 
+def test_prefetched_holds_at_most_two_items() -> None:
+    """The one being used and the next one being made: a decoded frame is megabytes."""
+    import time
+
+    from modar.prefetch import prefetched
+
+    class Item:
+        alive = peak = 0
+
+        def __init__(self) -> None:
+            Item.alive += 1
+            Item.peak = max(Item.peak, Item.alive)
+
+        def __del__(self) -> None:
+            Item.alive -= 1
+
+    def source():
+        for _ in range(8):
+            yield Item()
+
+    for item in prefetched(source()):
+        time.sleep(0.01)  # a slow consumer: the producer would run ahead if it could
+        del item  # as the sweep does: nothing of the last item is held while the next is fetched
+    assert Item.peak == 2
+
+
 @pytest.fixture(scope="module")
 def slanted():
     from modar.simulate import render_scene, simulate_stack
@@ -406,3 +446,55 @@ def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
     noisy = [np.clip(f + rng.normal(0, 3.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
     state = sweep(noisy, distances, "default")
     assert state.method.measure.window_sigma_px > 1.75 and state.key[1] == state.method.measure
+
+
+def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
+    """Frames taller than a stripe, winners that move, both sweep directions: the ring store and
+    every plane read the codes of planes index−k … index+k, as computed here by brute force."""
+    rng = np.random.default_rng(4)
+    n, k = 14, 5
+    values = rng.random((n, 300, 7)).astype(np.float32) + 0.01
+    win = values.argmax(0)
+    expect = np.zeros((2 * k + 1, 300, 7), np.uint16)
+    codes = encode_log(values.reshape(n * 300, 7)).reshape(n, 300, 7)
+    for j in range(-k, k + 1):
+        p = win + j
+        ok = (p >= 0) & (p < n) & (j != 0)
+        expect[k + j][ok] = np.take_along_axis(codes, np.clip(p, 0, n - 1)[None], 0)[0][ok]
+    for order in (range(n), range(n - 1, -1, -1)):
+        for tracker in (Neighbours(k), Neighbours(k, n_frames=n)):
+            acc = FocusAccumulator(keep_composite=False, trackers=[tracker])
+            for i in order:
+                acc.add(values[i], None, 100.0 + i)
+            st = acc.state(copy=False)
+            assert list(st.extras) == [tracker.name]
+            np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)
+
+
+def test_a_one_shot_refine_gives_the_same_map_and_spends_the_state(slanted) -> None:
+    """release=True (the CLI's path) drops each array once no stage reads it; the result is the same."""
+    m = PRESETS["default"]
+    frames, dist = list(slanted.iter_images()), list(slanted.distances_mm)
+    kept = refine(sweep(frames, dist, m), m)
+    state = sweep(frames, dist, m)
+    told = []
+    spent = refine(state, m, release=True, after_peak=lambda st: told.append(sorted(st.extras)))
+    np.testing.assert_array_equal(spent.depth_mm, kept.depth_mm)
+    np.testing.assert_array_equal(spent.sparse_mm, kept.sparse_mm)
+    assert told == [["sum"]]  # the codes were gone when the peak was fitted
+    assert state.best is None and state.index is None and not state.extras
+    assert state.composite is not None  # what the result hands on
+
+
+def test_a_sweep_without_the_curve_sum_refines_alike_unless_the_selection_reads_it(slanted) -> None:
+    m = PRESETS["default"]
+    frames, dist = list(slanted.iter_images()), list(slanted.distances_mm)
+    with_sum, without = sweep(frames, dist, m), sweep(frames, dist, m, curve_sum=False)
+    assert "sum" in with_sum.extras and "sum" not in without.extras
+    r = refine(without, m)
+    np.testing.assert_array_equal(r.depth_mm, refine(with_sum, m).depth_mm)
+    assert np.isinf(r.peak_db).all() and not r.peak_db.flags.writeable  # a view, not a map
+    strict = m.replace(select__min_peak_db=3.0)
+    d, _ = depth_from_stack(slanted, strict)  # keeps the sum because the selection reads it
+    assert np.isfinite(d.peak_db).any()
+    np.testing.assert_array_equal(d.depth_mm, refine(sweep(frames, dist, strict), strict).depth_mm)
