@@ -46,6 +46,9 @@ class Memo:
         self.max_bytes = None if max_bytes is None else int(max_bytes)
         self._results: OrderedDict[tuple, Any] = OrderedDict()
         self._sizes: dict[tuple, int] = {}
+        self._used: dict[tuple, int] = {}  # key -> when it was last run or served (a counter)
+        self._clock = 0
+        self._protect_from: int | None = None  # see mark()
         #: Bytes of arrays held now.
         self.nbytes = 0
         self._key_of: dict[int, tuple] = {}
@@ -75,8 +78,10 @@ class Memo:
         hash(config)  # a config must be hashable (frozen): fail here, not in a lookup
         key = (stage.__module__, stage.__qualname__, config, tuple(self.key(v) for v in inputs))
         name = stage.__name__
+        self._clock += 1
         if key in self._results:
             self._results.move_to_end(key)
+            self._used[key] = self._clock
             self.hits += 1
             self.timings_s[name] = 0.0
             return self._results[key]
@@ -86,21 +91,37 @@ class Memo:
         self.misses += 1
         self._results[key] = value
         self._key_of[id(value)] = key
+        self._used[key] = self._clock
         self._sizes[key] = size = nbytes(value)
         self.nbytes += size
+        self._evict()
+        return value
+
+    def mark(self) -> None:
+        """Start of a unit of work (a viewer's pass): what it runs or is served from now on stays
+        until the next mark, over the bounds if need be, so that a later stage of the same pass
+        can always name its inputs (:meth:`key`). Without a mark nothing is protected."""
+        self._protect_from = self._clock + 1
+
+    def _evict(self) -> None:
+        """Drop the least recently used results while over a bound (the newest always stays)."""
         while len(self._results) > 1 and (
             len(self._results) > self.max_entries
             or (self.max_bytes is not None and self.nbytes > self.max_bytes)
         ):
-            old_key, old = self._results.popitem(last=False)
+            old_key = next(iter(self._results))
+            if self._protect_from is not None and self._used[old_key] >= self._protect_from:
+                return  # every result left is this unit of work's
+            old = self._results.pop(old_key)
             self._key_of.pop(id(old), None)
             self.nbytes -= self._sizes.pop(old_key)
-        return value
+            del self._used[old_key]
 
     def clear(self) -> None:
         self._results.clear()
         self._key_of.clear()
         self._sizes.clear()
+        self._used.clear()
         self.nbytes = 0
 
     def __len__(self) -> int:

@@ -60,3 +60,17 @@ def test_a_byte_budget_drops_the_oldest_results_first_and_keeps_the_newest():
 def test_a_negative_budget_is_refused():
     with pytest.raises(ValueError, match="max_bytes"):
         Memo(max_bytes=-1)
+
+
+def test_after_a_mark_the_current_work_is_never_evicted_so_its_keys_stay_valid():
+    memo = Memo(max_entries=100, max_bytes=1500)
+    src = Source()
+    memo.run(stage, src, Config(1000))  # before the mark: may go
+    memo.mark()
+    a = memo.run(stage, src, Config(1001))  # evicts the old one, stays itself
+    b = memo.run(stage, src, Config(1002))  # over the budget, but this unit's: kept
+    assert len(memo) == 2 and memo.nbytes == 2003
+    assert memo.key(a) != memo.key(b)  # both can still be named as inputs
+    memo.mark()  # the next unit: the old ones may go again
+    memo.run(stage, src, Config(1003))
+    assert len(memo) == 1 and memo.nbytes == 1003

@@ -434,3 +434,21 @@ def test_pictures_are_made_at_the_width_the_image_panel_shows_them():
     assert compute.to_display_rgb(big).shape == (240, IMAGES_WIDTH_PX, 3)
     small = np.zeros((96, 128, 3), np.uint8)
     assert compute.to_display_rgb(small).shape == (96, 128, 3)  # never blown up
+
+
+def test_the_memo_holds_no_more_than_its_byte_budget_however_many_changes(engine):
+    """Each new threshold adds results; the memo drops the oldest so that what it holds stays
+    within its budget plus the running pass's own (a 3 MP stack would otherwise grow by a result
+    per change), and every pass still succeeds."""
+    from modar_viewer.engine import MEMO_BYTES
+
+    assert engine.memo.max_bytes == MEMO_BYTES
+    engine.memo.clear()
+    settle(engine, threshold=1.25)
+    one_pass = engine.memo.nbytes  # everything one pass computes on this 160×120 stack
+    assert one_pass > 0
+    engine.memo.max_bytes = int(2.5 * one_pass)
+    for i in range(12):
+        settle(engine, threshold=1.5 + 0.5 * i)
+        assert engine.view.status.error is None
+        assert engine.memo.nbytes <= engine.memo.max_bytes + one_pass

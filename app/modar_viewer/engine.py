@@ -56,6 +56,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from modar.heap import release_free_memory
 from modar.memo import Memo
 from modar.method import PRESETS, MeasureConfig
 from modar.pipeline import measure_frame
@@ -361,6 +362,9 @@ class Engine:
                     params, gen = payload
                     self._pass(params, gen)
                     self._finish(gen)
+                    # The pass's temporaries are freed: give their pages back, so that the
+                    # process holds its caches and not the high-water mark of every pass.
+                    release_free_memory()
             except _Stale:
                 continue
             except SweepCancelled:

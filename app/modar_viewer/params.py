@@ -171,7 +171,7 @@ class Params:
     depth_auto: bool = True
     depth_range_mm: tuple[float, float] = (0.0, 0.0)  # used when depth_auto is off
     point_size_mm: float = 3.0
-    max_points: int = 200_000
+    max_points: int = 100_000
     color_by: ColorBy = "image"
     pick_px: tuple[int, int] | None = None  # (u, v) pixel whose focus curve is shown
     mark_rejected: bool = True  # hatch / tint the pixels the threshold rejected (before the fill)

@@ -187,6 +187,7 @@ class ViewPass:
     def run(self) -> None:
         e, p = self.e, self.p
         t_start, change_t = time.perf_counter(), e._last_change_t
+        self.memo.mark()  # this pass's results stay while it runs, whatever the memo's bounds
         self.stack = stack = e.source.stack
         if stack is None:
             raise ValueError(f"no frames yet: {e._capture_error or 'capture a sweep'}")
