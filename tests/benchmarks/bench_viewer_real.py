@@ -13,7 +13,8 @@ bench_real.py does). Three figures (issue 13's viewer targets):
 - memory: in a second process, the viewer's engine and GUI run in-process and take 50 control
   changes (threshold, sigma, colormap, point size, sweep, method, in turn, each a new value,
   each waited for); its resident set (VmRSS) and peak (VmHWM) after them;
-- threshold: the server's time for a threshold change (median of the threshold changes above).
+- threshold: then, in the same process, the server's time for a threshold change, median of 5,
+  with the default method (whose fill reruns) and with the thesis (no fill).
 
 Targets: first picture ≤ 3 s after the page opens; RSS ≤ 500 MiB after 50 changes; threshold
 ≤ 150 ms server-side. The table replaces the section between the ``viewer-3mp`` markers of
@@ -135,7 +136,7 @@ def _changes(stack_dir: str, n: int) -> dict[str, float]:
     from modar_viewer.testing import running_viewer
 
     stack = load_stack(stack_dir)
-    thresholds: list[float] = []
+    thresholds: dict[str, float] = {}
     with running_viewer(stack, timeout=600) as (server, gui, engine):
         start_rss = _rss_mib()[0]
         s = sorted(float(v) for v in stack.settings)
@@ -149,18 +150,27 @@ def _changes(stack_dir: str, n: int) -> dict[str, float]:
         ]
         for i in range(n):
             name, handle, value = steps[i % len(steps)]
-            rev = engine.view.revision
             handle(i).value = value(i // len(steps))
             engine.wait_idle(600)
-            answers = [r for r in list(engine.publish_log) if r.revision > rev]
-            if name == "threshold" and answers:
-                thresholds.append(max(r.done_t for r in answers) - min(r.change_t for r in answers))
         rss, hwm = _rss_mib()
+        # Then the threshold alone, per method (its cost is the method's: the default fills).
+        for method in ("default", "thesis"):
+            gui.method.value = method
+            engine.wait_idle(600)
+            times = []
+            for k in range(5):
+                rev = engine.view.revision
+                gui.threshold.value = round(0.3 + 0.2 * k, 2) if method == "default" else 1.5 + k
+                engine.wait_idle(600)
+                answers = [r for r in list(engine.publish_log) if r.revision > rev]
+                times.append(max(r.done_t for r in answers) - min(r.change_t for r in answers))
+            thresholds[method] = statistics.median(times)
     return {
         "start_rss_mib": start_rss,
         "rss_mib": rss,
         "hwm_mib": hwm,
-        "threshold_s": statistics.median(thresholds) if thresholds else float("nan"),
+        "threshold_s": thresholds["default"],
+        "threshold_thesis_s": thresholds["thesis"],
         "changes": n,
     }
 
@@ -188,7 +198,10 @@ def section(label: str, first: dict[str, float], mem: dict[str, float]) -> str:
         f"| RSS after the first picture | {mem['start_rss_mib']:.0f} MiB |  |",
         f"| RSS after {mem['changes']} changes | {mem['rss_mib']:.0f} MiB | ≤ 500 MiB |",
         f"| peak RSS over them | {mem['hwm_mib']:.0f} MiB |  |",
-        f"| threshold change, server (median) | {1000 * mem['threshold_s']:.0f} ms | ≤ 150 ms |",
+        f"| threshold change, server, default (median of 5) | {1000 * mem['threshold_s']:.0f} ms"
+        " | ≤ 150 ms |",
+        f"| threshold change, server, thesis (median of 5) | {1000 * mem['threshold_thesis_s']:.0f}"
+        " ms |  |",
         END,
     ]
     return "\n".join(lines) + "\n"
