@@ -388,9 +388,10 @@ def test_the_compare_toggle_shows_the_thesis_depth_map_and_cloud(viewer):
 
     server, gui, engine = viewer
     assert not gui.compare.value and not gui.compare_depth.visible and gui._compare_cloud is None
+    assert not gui.show_compare_cloud.visible  # its checkbox only comes with the compare
     change(engine, gui.compare, True)
     v = engine.view
-    assert gui.compare_depth.visible and gui.compare_text.visible
+    assert gui.compare_depth.visible and gui.compare_text.visible and gui.show_compare_cloud.visible
     assert gui.compare_depth.image.shape == gui.depth.image.shape
     assert v.compare_result.method.name == "thesis" and v.result.method.name == "default"
     n = int(v.compare_result.valid.sum())

@@ -256,7 +256,10 @@ class ViewerGui:
                 f"{compute.COMPARE_COLOUR}",
             )
             self.show_compare_cloud = gui.add_checkbox(
-                "Show thesis cloud", True, hint=f"The compared cloud ({compute.COMPARE_COLOUR})"
+                "Show thesis cloud",
+                True,
+                hint=f"The compared cloud ({compute.COMPARE_COLOUR})",
+                visible=bool(p.compare),  # only beside the compare toggle that makes it
             )
         with gui.add_folder("Display"):
             gui.add_markdown(
@@ -357,7 +360,7 @@ class ViewerGui:
         self.mark_rejected.on_update(
             g(lambda _: e.set(mark_rejected=bool(self.mark_rejected.value)))
         )
-        self.compare.on_update(g(lambda _: e.set(compare=bool(self.compare.value))))
+        self.compare.on_update(g(self._on_compare))
         self.show_compare_cloud.on_update(
             g(lambda _: self._set_visible(self._compare_cloud, self.show_compare_cloud.value))
         )
@@ -473,6 +476,10 @@ class ViewerGui:
             )
 
         return checked
+
+    def _on_compare(self, _: Any) -> None:
+        self.show_compare_cloud.visible = bool(self.compare.value)
+        self.engine.set(compare=bool(self.compare.value))
 
     def _on_setting(self, event: Any) -> None:
         """The lens slider: the engine frames the setting; a visitor's move shows that frame."""
