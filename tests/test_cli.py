@@ -143,7 +143,9 @@ def test_depth_demo_pcb_runs_on_the_real_photos(tmp_path, capsys):
     assert "--demo pcb" in err and "nominal" in err  # which demo, and that its mm are placeholders
     assert "7 frames 1024×768" in out and "against ground truth" not in out
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert summary["stack"] == str(ROOT / "assets" / "pcb") and "ground_truth" not in summary
+    from modar_assets import PCB_STACK  # installed (CI) or in the tree (editable)
+
+    assert summary["stack"] == str(PCB_STACK) and "ground_truth" not in summary
     assert summary["size"] == [1024, 768] and summary["fill_rate"] > 0.5 and summary["points"] > 0
     assert sorted(summary["outputs"]) == sorted(p.name for p in (tmp_path / "out").iterdir())
     # The depth runs near (the header pins, bottom) to far (the barcode card, top).
