@@ -18,7 +18,18 @@ from modar.register import (
 )
 from modar.simulate import breathing_scale, render_scene, simulate_stack
 
-PCB = Path(__file__).resolve().parents[2] / "shared" / "data" / "focus-stack-pcb"
+# Beside the checkout (../shared), or where this machine keeps it (CI clones elsewhere).
+PCB = next(
+    (
+        p
+        for p in (
+            Path(__file__).resolve().parents[2] / "shared" / "data" / "focus-stack-pcb",
+            Path("/work/shared/data/focus-stack-pcb"),
+        )
+        if p.is_dir()
+    ),
+    Path(__file__).resolve().parents[2] / "shared" / "data" / "focus-stack-pcb",
+)
 
 
 @pytest.fixture(scope="module")
