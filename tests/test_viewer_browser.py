@@ -15,19 +15,16 @@ import pytest
 
 from modar_viewer.params import default_params
 from modar_viewer.sources import RecordedSource
-from modar_viewer.testing import running_viewer, simulated_stack, wait_for
+from modar_viewer.testing import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    running_viewer,
+    simulated_stack,
+    wait_for,
+)
 
-CHROMIUM = Path("/usr/bin/chromium")
 TIMEOUT_MS = 30_000
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
+ARGS = CHROMIUM_ARGS
 
 pytestmark = pytest.mark.skipif(
     not CHROMIUM.exists(),

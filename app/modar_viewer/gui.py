@@ -723,18 +723,27 @@ class ViewerGui:
         self.pixel.max = (float(src.width - 1), float(src.height - 1))
         self.pixel.min = (0.0, 0.0)
 
-    def _show_cloud(self, view: View) -> None:
+    def _add_cloud(self, name: str, points: Any, colors: Any, size_m: float, visible: bool) -> Any:
         # One add_point_cloud message carries points and colours together: a client can never
         # draw new points with old colours. Re-adding under the same name replaces the node.
-        self._cloud = self.server.scene.add_point_cloud(
-            "/rig/cloud",
-            view.cloud_points_m,
-            view.cloud_colors,
-            point_size=view.point_size_m,
+        return self.server.scene.add_point_cloud(
+            name,
+            points,
+            colors,
+            point_size=size_m,
             point_shape="rounded",
             point_shading="flat",
             precision="float16",
-            visible=bool(self.show_cloud.value),
+            visible=visible,
+        )
+
+    def _show_cloud(self, view: View) -> None:
+        self._cloud = self._add_cloud(
+            "/rig/cloud",
+            view.cloud_points_m,
+            view.cloud_colors,
+            view.point_size_m,
+            bool(self.show_cloud.value),
         )
 
     def _show_compare_cloud(self, view: View) -> None:
@@ -743,15 +752,12 @@ class ViewerGui:
             self._compare_cloud.remove()
             self._compare_cloud = None
         if view.compare_points_m is not None:
-            self._compare_cloud = self.server.scene.add_point_cloud(
+            self._compare_cloud = self._add_cloud(
                 "/rig/compare_cloud",
                 view.compare_points_m,
                 compute.COMPARE_RGB,
-                point_size=view.point_size_m,
-                point_shape="rounded",
-                point_shading="flat",
-                precision="float16",
-                visible=bool(self.show_compare_cloud.value),
+                view.point_size_m,
+                bool(self.show_compare_cloud.value),
             )
 
     def _show_curve(self, view: View) -> None:

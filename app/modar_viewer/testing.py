@@ -19,12 +19,28 @@ from .params import View
 from .sources import RecordedSource, Source
 
 __all__ = [
+    "CHROMIUM",
+    "CHROMIUM_ARGS",
     "simulated_stack",
     "free_port",
     "running_viewer",
     "wait_for",
     "published_after",
     "http_ok",
+]
+
+
+#: Debian's Chromium, which the browser tests and benchmarks drive (never a downloaded browser).
+CHROMIUM = Path("/usr/bin/chromium")
+#: Headless in a container: no sandbox, software WebGL (SwiftShader), nothing fetched.
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
 ]
 
 

@@ -35,17 +35,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from modar_viewer.testing import CHROMIUM
+from modar_viewer.testing import CHROMIUM_ARGS as ARGS
+
 HERE = Path(__file__).resolve().parent
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
 BEGIN, END = "<!-- browser: begin -->", "<!-- browser: end -->"
 TARGETS = {"threshold": 1.0, "colormap": 1.0, "point size": 1.0, "sigma": 2.0, "method": 2.0}
 
