@@ -37,6 +37,7 @@ from .cli_common import (  # noqa: F401  (re-exported: the CLI's helpers keep th
     stack_or_demo,
 )
 from .cli_depth import add_method_arguments, cmd_depth, cmd_mesh, method_from_args  # noqa: F401
+from .stackmeta import ASSUMED_HFOV_DEG
 
 # --------------------------------------------------------------------------- simulate
 
@@ -359,10 +360,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--assume-hfov-deg",
         type=_positive_float,
-        default=60.0,
+        default=ASSUMED_HFOV_DEG,
         metavar="DEG",
         help="horizontal field of view assumed for the cloud when the stack has no camera block "
-        "(default 60)",
+        f"(default {ASSUMED_HFOV_DEG:g})",
     )
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_method_arguments(d)
@@ -560,10 +561,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--assume-hfov-deg",
         type=_positive_float,
-        default=60.0,
+        default=ASSUMED_HFOV_DEG,
         metavar="DEG",
         help="horizontal field of view assumed when neither a camera block nor summary.json gives one "
-        "(default 60)",
+        f"(default {ASSUMED_HFOV_DEG:g})",
     )
     m.add_argument(
         "--poisson",

@@ -32,12 +32,13 @@ def _intrinsics(camera: Any, w: int, h: int, hfov_deg: float, notes: list[str]) 
         camera.K is not None or (camera.focal_length_mm and camera.pixel_pitch_mm)
     ):
         return camera.intrinsics(w, h)
+    from .stackmeta import assumed_intrinsics
+
     # Without a camera block the cloud's scale across the image is a guess; say so.
-    fpx = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     notes.append(
         f"no camera block: the cloud assumes a {hfov_deg:g}° horizontal field of view (--assume-hfov-deg)"
     )
-    return np.array([[fpx, 0, (w - 1) / 2.0], [0, fpx, (h - 1) / 2.0], [0, 0, 1.0]])
+    return assumed_intrinsics(w, h, hfov_deg)
 
 
 def cmd_depth(args: argparse.Namespace) -> int:

@@ -14,7 +14,26 @@ import numpy as np
 
 from .optics import LiquidLens, object_distance_mm
 
-__all__ = ["StackError", "StackExistsError", "Camera", "Calibration", "setting_to_distance_mm"]
+__all__ = [
+    "StackError",
+    "StackExistsError",
+    "Camera",
+    "Calibration",
+    "setting_to_distance_mm",
+    "ASSUMED_HFOV_DEG",
+    "assumed_intrinsics",
+]
+
+#: Horizontal field of view assumed for a stack without a camera block (``modar depth
+#: --assume-hfov-deg`` and the viewer: one guess, so both clouds of a stack have one shape).
+ASSUMED_HFOV_DEG = 60.0
+
+
+def assumed_intrinsics(width: int, height: int, hfov_deg: float = ASSUMED_HFOV_DEG) -> np.ndarray:
+    """A centred pinhole K for a ``hfov_deg`` horizontal field of view (square pixels)."""
+    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
 
 _CAMERA_KEYS = {"focal_length_mm", "f_number", "pixel_pitch_mm", "width", "height", "K", "model"}
 _CALIBRATION_KEYS = {

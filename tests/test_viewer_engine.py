@@ -452,3 +452,13 @@ def test_the_memo_holds_no_more_than_its_byte_budget_however_many_changes(engine
         settle(engine, threshold=1.5 + 0.5 * i)
         assert engine.view.status.error is None
         assert engine.memo.nbytes <= engine.memo.max_bytes + one_pass
+
+
+def test_without_a_camera_block_the_viewer_guesses_the_intrinsics_modar_depth_does():
+    from modar.cli_depth import _intrinsics
+    from modar.stackmeta import ASSUMED_HFOV_DEG
+
+    K, guessed = compute.intrinsics_or_guess(None, 1024, 768)
+    assert guessed
+    np.testing.assert_allclose(K, _intrinsics(None, 1024, 768, ASSUMED_HFOV_DEG, []))
+    assert K[0, 0] == pytest.approx(512 / np.tan(np.radians(ASSUMED_HFOV_DEG / 2)))

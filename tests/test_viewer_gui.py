@@ -275,7 +275,7 @@ def test_the_3d_overlays_and_points_scale_with_the_scene():
     # A PCB 100 mm away and a room 5 m away: the rig's overlays in proportion to each.
     assert scene_scale_m((100.0, 150.0)) == pytest.approx(100.0 / 15000.0)
     assert scene_scale_m((5000.0, 8000.0)) == pytest.approx(50 * scene_scale_m((100.0, 150.0)))
-    # A point covers its pixel at the middle distance (3 MP, 53° field, 200 000 points → stride 4).
+    # A point covers its pixel at the middle distance (3 MP, a 53° field, 200 000 points → stride 4).
     small = point_footprint_mm((100.0, 150.0), math.radians(53), (2048, 1536), 200_000)
     big = point_footprint_mm((4000.0, 6000.0), math.radians(53), (2048, 1536), 200_000)
     assert 0.1 <= small < 1.0 and 35 <= big / small <= 45  # 40× the distance (0.1 mm rounding)

@@ -29,6 +29,7 @@ from modar.cloud import (
 )
 from modar.pipeline import DepthResult
 from modar.stack import Camera
+from modar.stackmeta import assumed_intrinsics
 from modar.stages import SelectConfig, response_floor
 from modar.sweep import FocusState
 
@@ -83,10 +84,6 @@ _HATCH_PX = 3
 #: Share of the marker colour in a rejected point's colour (the rest is its own colour).
 _TINT = 0.6
 
-#: Horizontal field of view assumed when a stack says nothing of its camera (≈ a 50 mm lens on
-#: full frame would be 40°; phone-like 53° is a common middle ground).
-_GUESSED_FOV_DEG = 53.0
-
 
 def select_frames(settings: np.ndarray, lo: float, hi: float, planes: int) -> list[int]:
     """Indices (distance order) of the frames whose setting lies in ``[lo, hi]``, thinned to ``planes``.
@@ -119,14 +116,14 @@ def select_frames(settings: np.ndarray, lo: float, hi: float, planes: int) -> li
 
 
 def intrinsics_or_guess(camera: Camera | None, width: int, height: int) -> tuple[np.ndarray, bool]:
-    """The camera's 3×3 K, or a guess (``_GUESSED_FOV_DEG`` wide, centred); the flag says which."""
+    """The camera's 3×3 K, or the guess ``modar depth`` makes (:data:`modar.stackmeta.ASSUMED_HFOV_DEG`
+    wide, centred): both clouds of a stack have one shape. The flag says which."""
     if camera is not None:
         try:
             return camera.intrinsics(width, height), False
         except ValueError:
             pass
-    f = 0.5 * width / math.tan(math.radians(_GUESSED_FOV_DEG) / 2)
-    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]]), True
+    return assumed_intrinsics(width, height), True
 
 
 def _display_size(shape: Sequence[int], width: int) -> tuple[int, int]:

@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 from modar.method import get_method
+from modar.stackmeta import ASSUMED_HFOV_DEG
 
 from .compute import COMPARE_COLOUR
 from .params import SourceInfo, Status, View
@@ -120,7 +121,10 @@ def status_markdown(status: Status, source: SourceInfo | None) -> str:
     if status.message:
         lines.append(f"✓ {status.message}")
     if source is not None and source.intrinsics_guessed:
-        lines.append("_camera intrinsics unknown: the cloud assumes a 53° field of view_")
+        lines.append(
+            f"_camera intrinsics unknown: the cloud assumes a {ASSUMED_HFOV_DEG:g}° horizontal "
+            "field of view (as modar depth)_"
+        )
     return "  \n".join(lines)
 
 
