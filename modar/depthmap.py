@@ -27,8 +27,9 @@ def index_to_mm(
         mm[...] = _index_to_mm(x, dpt, planes_mm)
         return mm
     for rows in stripes(x.shape[0]):
-        xs = x[rows] if valid is None else np.where(valid[rows], x[rows], np.float32(np.nan))
-        mm[rows] = _index_to_mm(xs, dpt, planes_mm)
+        mm[rows] = _index_to_mm(x[rows], dpt, planes_mm)
+        if valid is not None:  # masked after: NaN inputs would cost the conversion twice its time
+            np.putmask(mm[rows], ~valid[rows], np.float32(np.nan))
     return mm
 
 
