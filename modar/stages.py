@@ -20,6 +20,7 @@ Jia (2014), the 100+ times faster weighted median filter (OpenCV's ``ximgproc.we
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -262,7 +263,9 @@ class FillConfig:
         plane indices within ``radius_px``, each neighbour weighted by its colour likeness in the
         composite (``exp(-|ΔI|/sigma_color)``, I in 8-bit levels). A median keeps steps where the
         colours change and drops outliers instead of averaging them in. It runs on a grid
-        ``downscale`` times coarser; back at full resolution a measured pixel within
+        ``downscale`` times coarser — coarser still for a frame whose grid would exceed
+        ``max_grid_px`` pixels (None: no bound), so that a 3 MP frame costs what a 1 MP one
+        does; back at full resolution a measured pixel within
         ``keep_planes`` of it keeps its own value (the detail), the others take the median.
         Pixels with no measured neighbour in reach are filled coarse to fine (push-pull).
     """
@@ -272,6 +275,7 @@ class FillConfig:
     sigma_color: float = 25.5
     downscale: int = 2
     keep_planes: float = 0.5
+    max_grid_px: int | None = 300_000
 
     def __post_init__(self) -> None:
         _check(
@@ -293,6 +297,15 @@ class FillConfig:
         _check(
             np.isfinite(self.keep_planes) and self.keep_planes >= 0,
             f"keep_planes must be ≥ 0, got {self.keep_planes!r}",
+        )
+        _check(
+            self.max_grid_px is None
+            or (
+                isinstance(self.max_grid_px, int)
+                and not isinstance(self.max_grid_px, bool)
+                and self.max_grid_px >= 1024
+            ),
+            f"max_grid_px must be None or an integer ≥ 1024, got {self.max_grid_px!r}",
         )
 
 
@@ -344,6 +357,19 @@ def _weighted_median(
     return med.astype(np.float32) if reach.all() else push_pull(med, reach)
 
 
+def fill_factor(shape: tuple[int, int], downscale: int, max_grid_px: int | None = None) -> int:
+    """How much coarser the fill's grid is than a frame of ``shape``: ``downscale``, more where
+    that grid would exceed ``max_grid_px`` pixels (at most 8), 1 for a frame too small to
+    coarsen."""
+    h, w = shape
+    f = int(downscale)
+    if max_grid_px is not None:
+        f = min(max(f, math.ceil(math.sqrt(h * w / max_grid_px))), 8)
+    while f > 1 and min(h, w) < 16 * f:
+        f -= 1
+    return f
+
+
 def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> np.ndarray:
     """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured)."""
     index, composite = peak.index, state.composite
@@ -357,7 +383,7 @@ def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
     guide = guide_8bit(composite)
     h, w = index.shape
-    f = config.downscale if min(h, w) >= 16 * config.downscale else 1
+    f = fill_factor((h, w), config.downscale, config.max_grid_px)
     if f > 1:
         size = (max(1, w // f), max(1, h // f))
         guide = cv2.resize(guide, size, interpolation=cv2.INTER_AREA)

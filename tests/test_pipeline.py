@@ -498,3 +498,18 @@ def test_a_sweep_without_the_curve_sum_refines_alike_unless_the_selection_reads_
     d, _ = depth_from_stack(slanted, strict)  # keeps the sum because the selection reads it
     assert np.isfinite(d.peak_db).any()
     np.testing.assert_array_equal(d.depth_mm, refine(sweep(frames, dist, strict), strict).depth_mm)
+
+
+def test_the_fill_grid_is_coarser_for_big_frames_so_its_cost_stays_bounded():
+    from modar.stages import FillConfig, fill_factor
+
+    grid = FillConfig().max_grid_px
+    assert fill_factor((544, 728), 2, grid) == 2  # the demo, and every public set up to 1 MP
+    assert fill_factor((1000, 1000), 2, grid) == 2
+    assert fill_factor((1536, 2048), 2, grid) == 4  # 3 MP: the median sees ~200 000 pixels
+    assert (1536 // 4) * (2048 // 4) <= grid
+    assert fill_factor((6000, 8000), 2, grid) == 8  # capped
+    assert fill_factor((20, 30), 2, grid) == 1  # too small to coarsen
+    assert fill_factor((1536, 2048), 1, None) == 1  # no bound: the grid asked for
+    with pytest.raises(ValueError, match="max_grid_px"):
+        FillConfig(max_grid_px=10)

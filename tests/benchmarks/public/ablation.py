@@ -96,7 +96,11 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
         D.replace(fill__kind="none"),
         [],
     ),
-    "fill: full resolution": ("the median on the full grid", D.replace(fill__downscale=1), []),
+    "fill: full resolution": (
+        "the median on the full grid",
+        D.replace(fill__downscale=1, fill__max_grid_px=None),
+        [],
+    ),
     "fill: gray guide": (
         "the median weighted by luma, not colour",
         D,
