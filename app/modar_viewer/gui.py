@@ -23,14 +23,10 @@ import numpy as np
 import viser
 import viser.uplot
 
-from modar.cloud import COLORMAPS
-from modar.method import MEASURE_KINDS, PRESETS
-from modar.stages import FILL_KINDS, PEAK_MODELS
-
-from . import compute
+from . import compute, controls
 from .engine import Engine
 from .files import DataDir, files_allowed
-from .params import MEASURE_CONTROLS, OUTPUTS, View, measure_controls
+from .params import MEASURE_CONTROLS, View, measure_controls
 from .texts import (  # noqa: F401 (_curve_title re-exported)
     _curve_title,
     about_markdown,
@@ -150,185 +146,11 @@ class ViewerGui:
         with gui.add_folder("About MODAR", expand_by_default=False):
             self.about = gui.add_markdown(about_markdown(None))
         # The pixel's focus curve appears above the lens controls once a point is picked.
-        self.pixel_folder = gui.add_folder("Pixel", expand_by_default=True, visible=False)
-        with self.pixel_folder:
-            self.curve = gui.add_uplot(
-                (
-                    np.array([0.0, 1.0]),
-                    np.array([0.0, 0.0]),
-                    np.array([np.nan, np.nan]),
-                    np.array([0.0, 0.0]),
-                ),
-                (
-                    viser.uplot.Series(label="focus distance (mm)"),
-                    viser.uplot.Series(label="response", stroke="#f0a030", width=2),
-                    viser.uplot.Series(
-                        label="winner",
-                        stroke="#ff4040",
-                        width=0,
-                        points=viser.uplot.Series_Points(show=True, size=9, fill="#ff4040"),
-                    ),
-                    viser.uplot.Series(
-                        label="threshold", stroke="#8888aa", width=1, dash=(4.0, 4.0)
-                    ),
-                ),
-                title="Click a point of the cloud",
-                scales={
-                    "x": viser.uplot.Scale(time=False, auto=True),
-                    "y": viser.uplot.Scale(auto=True),
-                },
-                legend=viser.uplot.Legend(show=True, live=False),
-                axes=(
-                    viser.uplot.Axis(label="focus distance (mm)", stroke="#bbb"),
-                    viser.uplot.Axis(label="response", stroke="#bbb"),
-                ),
-                height=200,
-                visible=False,
-            )
-            self.pixel = gui.add_vector2(
-                "Pixel (u, v)",
-                (0.0, 0.0),
-                step=1.0,
-                hint="Inspect a pixel of the frames by its column and row",
-            )
-        with gui.add_folder("Lens & sweep"):
-            # No hint= on a slider: viser's tooltip reopens under a pointer resting on the slider
-            # after a drag (a range slider keeps it open during the drag) and covers the
-            # controls above it; the captions under the sliders say what the hints said.
-            self.setting = gui.add_slider("Lens (V)", 0.0, 1.0, 0.01, 0.5)
-            self.live_line = gui.add_markdown("")
-            self.sweep = gui.add_multi_slider(
-                "Sweep (V)", 0.0, 1.0, 0.01, (0.0, 1.0), min_range=0.01
-            )
-            self.sweep_line = gui.add_markdown("")
-            self.planes = gui.add_slider("Planes", 2, 64, 1, int(p.planes))
-            self.capture = gui.add_button("Capture sweep", icon=viser.Icon.CAMERA, visible=False)
-        with gui.add_folder("Depth from focus"):
-            ctl = measure_controls(p.measure)
-            self.method = gui.add_dropdown(
-                "Method",
-                tuple(PRESETS),
-                initial_value=p.method,
-                hint="A preset of every choice below: 'default' is the measured best "
-                "(dense); 'thesis' is Algorithm 1 as the thesis ran it",
-            )
-            self.measure = gui.add_dropdown(
-                "Focus measure",
-                MEASURE_KINDS,
-                initial_value=p.measure,
-                hint="log: |Laplacian of Gaussian| per pixel (the thesis) · "
-                "laplacian-energy: the squared Laplacian over a Gaussian window",
-            )
-            self.sigma = gui.add_slider(ctl.sigma_label, *ctl.sigma_range, float(p.sigma_px))
-            self.threshold = gui.add_slider(
-                ctl.threshold_label, *ctl.threshold_range, float(p.threshold)
-            )
-            self.method_line = gui.add_markdown(method_caption(p.measure))
-            self.peak = gui.add_dropdown(
-                "Peak model",
-                PEAK_MODELS,
-                initial_value=p.peak,
-                hint="Sub-plane peak of each pixel's focus curve (none: the winning plane)",
-            )
-            self.fill = gui.add_dropdown(
-                "Fill",
-                FILL_KINDS,
-                initial_value=p.fill,
-                hint="How unmeasured pixels are filled (none: they stay empty)",
-            )
-            self.output = gui.add_dropdown(
-                "Cloud / export uses",
-                OUTPUTS,
-                initial_value=p.output,
-                hint="dense: every pixel (filled) · sparse: the measured pixels only",
-            )
-            self.mark_rejected = gui.add_checkbox(
-                "Mark rejected pixels",
-                p.mark_rejected,
-                hint="Hatch the pixels the threshold rejected on the depth map (magenta) and tint "
-                "them in the cloud — in dense output they are filled, so nothing else shows them",
-            )
-            self.compare = gui.add_checkbox(
-                "Compare with the thesis",
-                p.compare,
-                hint="The thesis method (Algorithm 1) on the same frames: its depth map under "
-                "this one, over the same colour range, and its cloud in "
-                f"{compute.COMPARE_COLOUR}",
-            )
-            self.show_compare_cloud = gui.add_checkbox(
-                "Show thesis cloud",
-                True,
-                hint=f"The compared cloud ({compute.COMPARE_COLOUR})",
-                visible=bool(p.compare),  # only beside the compare toggle that makes it
-            )
-        with gui.add_folder("Display"):
-            gui.add_markdown(
-                "_3D view in metres, in the rig's camera frame: x right, y down, z forward. "
-                "Click a point of the cloud to see its depth and focus curve._"
-            )
-            self.colormap = gui.add_dropdown("Colormap", COLORMAPS, initial_value=p.colormap)
-            self.depth_auto = gui.add_checkbox(
-                "Auto depth range", p.depth_auto, hint="1st–99th percentile of the measured depths"
-            )
-            lo, hi = p.depth_range_mm
-            self.depth_range = gui.add_multi_slider(
-                "Depth range (mm)",
-                0.0,
-                max(float(hi), 1.0),
-                1.0,
-                (float(lo), float(hi)),
-                min_range=1.0,
-                disabled=p.depth_auto,
-            )
-            self.point_size = gui.add_slider(
-                "Point size (mm)", 0.1, 20.0, 0.1, float(p.point_size_mm)
-            )
-            self.max_points = gui.add_slider(
-                "Max points", 10_000, 400_000, 10_000, int(p.max_points)
-            )
-            self.color_by = gui.add_dropdown(
-                "Colour cloud by", ("image", "depth"), initial_value=p.color_by
-            )
-            self.show_cloud = gui.add_checkbox("Show cloud", True)
-            self.show_frustum = gui.add_checkbox("Show camera", True)
-            self.reset_view = gui.add_button("Reset view", icon=viser.Icon.HOME)
-        with gui.add_folder("Files", expand_by_default=False):
-            off = not self.files.enabled
-            gui.add_markdown(
-                f"_{self.files.reason}_"
-                if off
-                else "_Folder names are relative to the viewer's data folder._"
-            )
-            self.open_path = gui.add_text(
-                "Stack folder",
-                "",
-                hint="A folder with stack.json and its frames, in the data folder",
-                disabled=off,
-            )
-            self.open_button = gui.add_button(
-                "Open stack", icon=viser.Icon.FOLDER_OPEN, disabled=off
-            )
-            self.save_path = gui.add_text(
-                "Save to folder",
-                "modar-stack",
-                disabled=off,
-                hint="Writes the frames of the current sweep (atomic) into the data folder",
-            )
-            self.overwrite = gui.add_checkbox(
-                "Replace an existing stack",
-                False,
-                disabled=off,
-                hint="Only a folder holding nothing but a stack its stack.json lists",
-            )
-            self.save_button = gui.add_button(
-                "Save stack", icon=viser.Icon.DEVICE_FLOPPY, disabled=off
-            )
-            self.export = gui.add_button_group(
-                "Export",
-                tuple(compute.EXPORTS),
-                hint="PLY: every pixel of the chosen output (dense or sparse) in mm · mesh: the depth "
-                "map triangulated, cut at depth steps (GLB, mm) · depth PNG: 16-bit mm, 0 = unknown",
-            )
+        controls.pixel_folder(self, gui)
+        controls.lens_folder(self, gui, p)
+        controls.method_folder(self, gui, p)
+        controls.display_folder(self, gui, p)
+        controls.files_folder(self, gui)
         self._bind()
 
     def _bind(self) -> None:
