@@ -130,9 +130,10 @@ class Neighbours:
     * otherwise the window of the winner: 2k planes (index−k … index−1, index+1 … index+k) and a
       ring of the last ``k`` frames' codes (slot ``n mod k``), 3k planes whatever the sweep's
       length; the state holds the window as ``extras["neighbours"]``. A new winner takes the ring
-      as its planes before; the planes after are filled in as their frames arrive (``index ==
-      n − j``), overwriting what an earlier winner left — what no frame overwrote lies past the
-      sweep's end and is blanked once, in :meth:`result`.
+      as its planes before; its planes after are all in the ring ``k`` frames later, and are
+      copied then, for the pixels whose winner is still frame ``n − k`` (one mask a frame). The
+      winners of the last ``k`` frames get theirs, and zeros past the sweep's end, in
+      :meth:`result`.
 
     Either way the memory is ``2·min(n, 3k)`` bytes a pixel, whatever the number of frames; the
     temporaries are a stripe (:mod:`modar.stripes`).
@@ -177,11 +178,12 @@ class Neighbours:
         for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
             cv2.copyTo(ring[(n - j) % k][rows], won, planes[k - j][rows])
         # Frame n−k's slot is free now: it takes this frame's codes.
-        code = encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
-        mask = self._mask[:r]
-        for j in range(1, min(k, n) + 1):  # an earlier winner's planes after
-            cv2.compare(index, n - j, cv2.CMP_EQ, dst=mask)
-            cv2.copyTo(code, mask, planes[k - 1 + j][rows])
+        encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
+        if n >= k:  # frame n−k's winners kept it through frame n: their planes after, at once
+            mask = self._mask[:r]
+            cv2.compare(index, n - k, cv2.CMP_EQ, dst=mask)
+            for j in range(1, k + 1):
+                cv2.copyTo(ring[(n - k + j) % k][rows], mask, planes[k - 1 + j][rows])
 
     def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
         """Every plane's codes (n×H×W, near to far), or the window: uint16 2k×H×W codes of planes
@@ -191,15 +193,25 @@ class Neighbours:
         assert self._planes is not None
         out = self._planes.copy() if copy else self._planes
         if not self.every_plane:
+            self._last_winners(out, n_frames, index)
             if not copy:
                 del self._ring
-            mask = np.empty_like(self._mask)
-            for rows in stripes(out.shape[1]):
-                m = mask[: rows.stop - rows.start]
-                for j in range(1, self.k + 1):  # no such plane: a stale value
-                    cv2.compare(index[rows], n_frames - 1 - j, cv2.CMP_GT, dst=m)
-                    np.putmask(out[self.k - 1 + j][rows], m, 0)
         return out[::-1] if flip else out
+
+    def _last_winners(self, out: np.ndarray, n_frames: int, index: np.ndarray) -> None:
+        """The planes after of the pixels won by the last ``k`` frames: those in the ring, and
+        zeros past the sweep's end (where an earlier winner's planes may still lie)."""
+        k, ring = self.k, self._ring
+        zeros = np.zeros_like(ring[0][: min(STRIPE_ROWS, out.shape[1])])
+        mask = np.empty_like(self._mask)
+        for rows in stripes(out.shape[1]):
+            r = rows.stop - rows.start
+            m = mask[:r]
+            for i in range(max(0, n_frames - k), n_frames):
+                cv2.compare(index[rows], i, cv2.CMP_EQ, dst=m)
+                for j in range(1, k + 1):
+                    src = ring[(i + j) % k][rows] if i + j < n_frames else zeros[:r]
+                    cv2.copyTo(src, m, out[k - 1 + j][rows])
 
 
 def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:

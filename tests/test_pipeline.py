@@ -513,3 +513,33 @@ def test_the_fill_grid_is_coarser_for_big_frames_so_its_cost_stays_bounded():
     assert fill_factor((1536, 2048), 1, None) == 1  # no bound: the grid asked for
     with pytest.raises(ValueError, match="max_grid_px"):
         FillConfig(max_grid_px=10)
+
+
+@pytest.mark.parametrize("n", [3, 5, 6, 11])
+def test_the_ring_store_is_right_when_taken_mid_sweep_and_after(n) -> None:
+    """The ring store copies a winner's planes after k frames late: a state taken with a copy
+    before the sweep ends (the winners of the last k frames completed in the copy only), the
+    sweep going on, and sweeps no longer than k all read the brute-force window."""
+    rng = np.random.default_rng(n)
+    k, total = 5, n + 4
+    values = rng.random((total, 40, 9)).astype(np.float32) + 0.01
+    codes = encode_log(values.reshape(-1, 9)).reshape(values.shape)
+
+    def expected(m: int) -> np.ndarray:
+        win = values[:m].argmax(0)
+        out = np.zeros((2 * k + 1, 40, 9), np.uint16)
+        for j in range(-k, k + 1):
+            p = win + j
+            ok = (p >= 0) & (p < m) & (j != 0)
+            out[k + j][ok] = np.take_along_axis(codes[:m], np.clip(p, 0, m - 1)[None], 0)[0][ok]
+        return out
+
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(k)])
+    for i in range(n):
+        acc.add(values[i], None, 100.0 + i)
+    np.testing.assert_array_equal(neighbour_window(acc.state(), k, slice(0, 40)), expected(n))
+    for i in range(n, total):
+        acc.add(values[i], None, 100.0 + i)
+    np.testing.assert_array_equal(
+        neighbour_window(acc.state(copy=False), k, slice(0, 40)), expected(total)
+    )
