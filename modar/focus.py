@@ -235,6 +235,9 @@ class LoG:
         ):
             self._lap = np.empty((rows, gray.shape[1]), dtype)
             self._blur = np.empty_like(self._lap)
+        if stripe == gray.shape[0]:  # one pass (a stripe of a sweep): straight into ``out``
+            self._stripe(gray, ddepth, self._lap, out)
+            return out
         for dst, src, crop in halo_stripes(gray.shape[0], halo, stripe):
             n = src.stop - src.start
             out[dst] = self._stripe(gray[src], ddepth, self._lap[:n], self._blur[:n])[crop]
@@ -312,6 +315,9 @@ class LaplacianEnergy:
         if self._buf is None or self._buf.shape != (rows, gray.shape[1]):
             self._buf = np.empty((rows, gray.shape[1]), np.float32)
             self._blur = np.empty_like(self._buf)
+        if stripe == gray.shape[0]:  # one pass (a stripe of a sweep): straight into ``out``
+            self._stripe(gray, self._buf, out)
+            return out
         for dst, src, crop in halo_stripes(gray.shape[0], halo, stripe):
             n = src.stop - src.start
             out[dst] = self._stripe(gray[src], self._buf[:n], self._blur[:n])[crop]
