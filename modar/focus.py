@@ -267,7 +267,7 @@ class LaplacianEnergy:
     The squared response is what a focused edge concentrates and defocus spreads out (its sum
     over an edge's neighbourhood falls with the blur), so the windowed energy peaks at focus
     even a few pixels beside an edge — where the per-pixel LoG of the thesis peaks at the
-    defocused plane whose blur reaches the pixel. The window is small (sigma 1.75 px by default):
+    defocused plane whose blur reaches the pixel. The window is small (sigma 1.5 px in the default method):
     larger windows mix the depths of neighbouring surfaces.
 
     Parameters
@@ -283,7 +283,7 @@ class LaplacianEnergy:
     name = "laplacian-energy"
     scale = 1.0
 
-    def __init__(self, window_sigma_px: float = 1.75, *, sigma: float = 0.0) -> None:
+    def __init__(self, window_sigma_px: float = 1.5, *, sigma: float = 0.0) -> None:
         for label, v in (("window_sigma_px", window_sigma_px), ("sigma", sigma)):
             if not math.isfinite(float(v)) or float(v) < 0:
                 raise ValueError(f"LaplacianEnergy: {label} must be a finite number ≥ 0, got {v!r}")

@@ -62,7 +62,7 @@ class MeasureConfig:
 
     kind: str = "laplacian-energy"
     sigma_px: float = 0.0
-    window_sigma_px: float = 1.75
+    window_sigma_px: float = 1.5
     registration: str = "optics"
     #: The energy window grows with the sensor noise (see :func:`adapt_to_noise`); ``False``:
     #: ``window_sigma_px`` as given (also what a resolved config says).
@@ -123,7 +123,7 @@ PRESETS: dict[str, Method] = {
 
 
 #: Noise (gray levels, :func:`modar.focus.noise_sigma`) up to which the energy window stays at
-#: ``window_sigma_px``: the public development suite's sets lie at 0.3 … 0.55, where 1.75 px was
+#: ``window_sigma_px``: the public development suite's sets lie at 0.3 … 0.55, where 1.5 px was
 #: chosen; our renderer's noise levels lie at 0.8 / 1.4 / 2.7 (low / nominal / high).
 NOISE_REF_GRAY = 0.6
 #: The largest window the noise may ask for, pixels.
@@ -139,7 +139,7 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
     :data:`MAX_WINDOW_SIGMA_PX`. The result is resolved (``noise_adaptive=False``): measuring with it
     needs no noise estimate, and its config keys the frames' responses. (Our renderer, textured
     scenes, dense MAE in planes at low / nominal / high noise: 0.142 / 0.395 / 0.826 with the
-    fixed 1.75 px window, 0.137 / 0.242 / 0.544 adapted; RESULTS-accuracy.md.)
+    fixed window (1.75 px then), 0.137 / 0.242 / 0.544 adapted; RESULTS-accuracy.md.)
     """
     m = get_method(method)
     mc = m.measure

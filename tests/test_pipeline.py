@@ -352,7 +352,10 @@ def test_default_recovers_the_slanted_plane_to_a_fraction_of_a_plane(slanted):
     )
     # The result names the method as run: the default with its window resolved for this noise.
     assert d.method.replace(measure=PRESETS["default"].measure) == PRESETS["default"]
-    assert not d.method.measure.noise_adaptive and d.method.measure.window_sigma_px >= 1.75
+    assert (
+        not d.method.measure.noise_adaptive
+        and d.method.measure.window_sigma_px >= PRESETS["default"].measure.window_sigma_px
+    )
     assert set(d.timings_s) == {"fit_peak_s", "select_s", "fill_s"}
 
 
@@ -436,7 +439,9 @@ def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
 
     d = PRESETS["default"]
     assert adapt_to_noise(d, 0.3).measure.window_sigma_px == d.measure.window_sigma_px
-    assert adapt_to_noise(d, 2 * NOISE_REF_GRAY).measure.window_sigma_px == pytest.approx(2 * 1.75)
+    assert adapt_to_noise(d, 2 * NOISE_REF_GRAY).measure.window_sigma_px == pytest.approx(
+        2 * d.measure.window_sigma_px
+    )
     assert adapt_to_noise(d, 100.0).measure.window_sigma_px == 8.0
     assert adapt_to_noise(PRESETS["thesis"], 5.0) == PRESETS["thesis"]
     rng = np.random.default_rng(0)
@@ -445,7 +450,10 @@ def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
     frames, distances = _stack(sharp_at=3)
     noisy = [np.clip(f + rng.normal(0, 3.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
     state = sweep(noisy, distances, "default")
-    assert state.method.measure.window_sigma_px > 1.75 and state.key[1] == state.method.measure
+    assert (
+        state.method.measure.window_sigma_px > PRESETS["default"].measure.window_sigma_px
+        and state.key[1] == state.method.measure
+    )
 
 
 def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
