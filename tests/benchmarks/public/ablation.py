@@ -74,6 +74,11 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
         D.replace(measure__window_sigma_px=1.0),
         [],
     ),
+    "measure: window 1.75 px": (
+        "energy window sigma 1.75 px (the default until 2026-12-22)",
+        D.replace(measure__window_sigma_px=1.75),
+        [],
+    ),
     "measure: window 3.0 px": (
         "energy window sigma 3.0 px",
         D.replace(measure__window_sigma_px=3.0),
