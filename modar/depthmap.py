@@ -7,9 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from .stages import CoarseFill, FillConfig, Peak, fill_to_full
 from .stripes import stripes
+from .sweep import FocusState
 
-__all__ = ["DepthResult", "index_to_mm"]
+__all__ = ["DepthResult", "index_to_mm", "peak_mm", "depth_maps"]
 
 
 def index_to_mm(
@@ -31,6 +33,34 @@ def index_to_mm(
         if valid is not None:  # masked after: NaN inputs would cost the conversion twice its time
             np.putmask(mm[rows], ~valid[rows], np.float32(np.nan))
     return mm
+
+
+def peak_mm(state: FocusState, peak: Peak, config: tuple = ()) -> np.ndarray:
+    """Step 5 for the fitted peak: each pixel's distance in focus, measured or not. A stage of its
+    own (``config``: none, ``()``), so that a cache converts it once per peak fit: the threshold
+    and the fill only choose among its values (:func:`depth_maps`)."""
+    return index_to_mm(peak.index, state.distances_mm)
+
+
+def depth_maps(
+    state: FocusState,
+    peak: Peak,
+    valid: np.ndarray,
+    coarse: CoarseFill,
+    peak_distances_mm: np.ndarray,
+    config: FillConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fill's plane index, the depth map and the measured pixels' map (mm) at full resolution:
+    what ``index_to_mm`` of the fill's map and of the measured peak give, converting only the
+    coarse median (:func:`~modar.stages.fill_to_full`) — the conversion is pointwise, so the same
+    choice of the same values gives the same map. Without a fill (or nothing to fill from) the
+    depth map is the measured pixels' map: one array for both."""
+    sparse = np.where(valid, peak_distances_mm, np.float32(np.nan)).astype(np.float32, copy=False)
+    if coarse.median is None:
+        return fill_to_full(coarse, peak.index, valid, config)[0], sparse, sparse
+    coarse_mm = index_to_mm(coarse.median, state.distances_mm)
+    index, depth = fill_to_full(coarse, peak.index, valid, config, (coarse_mm, peak_distances_mm))
+    return index, depth, sparse
 
 
 def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.ndarray:
@@ -69,8 +99,8 @@ class DepthResult:
 
     @property
     def fill_rate(self) -> float:
-        return float(np.isfinite(self.depth_mm).mean())
+        return np.count_nonzero(np.isfinite(self.depth_mm)) / self.depth_mm.size
 
     @property
     def measured_rate(self) -> float:
-        return float(self.valid.mean())
+        return np.count_nonzero(self.valid) / self.valid.size

@@ -15,13 +15,14 @@ on it. A :class:`~modar.method.Method` is four frozen configs; ``PRESETS`` names
 
 from __future__ import annotations
 
+import time
 import uuid
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
-from .depthmap import DepthResult, index_to_mm
+from .depthmap import DepthResult, depth_maps, index_to_mm, peak_mm
 from .focus import to_gray
 from .frames import as_frame
 from .memo import Memo
@@ -32,7 +33,7 @@ from .method import (
     get_method,
     make_measure,
 )
-from .stages import fill, fit_peak, select
+from .stages import fill_median, fit_peak, select
 from .sweep import CurveSum, FocusAccumulator, FocusState, Neighbours
 
 __all__ = [
@@ -141,13 +142,15 @@ def refine(
     valid = memo.run(select, state, peak, m.select)
     if release:
         _release(state, "sum", "best", "index")  # the fill reads the composite only
-    index = memo.run(fill, state, peak, valid, m.fill)
-    depth = index_to_mm(index, state.distances_mm)  # 5. index → setting → distance; 6. depth map
-    # Without a fill the depth map is the measured pixels' map: one array for both.
-    sparse = (
-        depth if m.fill.kind == "none" else index_to_mm(peak.index, state.distances_mm, valid=valid)
-    )
-    timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select", "fill")}
+    coarse = memo.run(fill_median, state, peak, valid, m.fill)
+    # 5. index → setting → distance: the peak's once per peak (a threshold does not change it),
+    # the fill's on its coarse grid; 6. the depth maps, chosen from them pixel by pixel.
+    distances = memo.run(peak_mm, state, peak, ())
+    t0 = time.perf_counter()
+    index, depth, sparse = depth_maps(state, peak, valid, coarse, distances, m.fill)
+    to_full_s = time.perf_counter() - t0
+    timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select")}
+    timings["fill_s"] = memo.timings_s.get("fill_median", 0.0) + to_full_s
     return DepthResult(
         depth, sparse, index, valid, peak.peak_db, state.composite, state.distances_mm, m, timings
     )

@@ -4,9 +4,10 @@ Every config is a frozen, hashable dataclass whose fields carry their units, so 
 the config (and by the keys of the stage's inputs: :class:`modar.memo.Memo`) can never serve a
 result computed under other settings. The line, for the default method::
 
-    FocusState ──► fit_peak ──► select ──► fill ──► (index → distance, in modar.pipeline)
-                  sub-plane     reliable    colour-weighted median of the reliable
-                  index         pixels      neighbours, holes filled coarse to fine
+    FocusState ──► fit_peak ──► select ──► fill_median ──► (index → distance and
+                  sub-plane     reliable    colour-weighted     fill_to_full: modar.depthmap)
+                  index         pixels      median of the reliable neighbours on a coarser
+                                            grid, holes filled coarse to fine
 
 Depth stays in *plane index* (0 = the nearest plane, fractional between planes) until the very
 end: the peak model is fitted on the sampled planes, and every threshold reads in plane spacings.
@@ -38,7 +39,10 @@ __all__ = [
     "select",
     "response_floor",
     "FillConfig",
+    "CoarseFill",
     "fill",
+    "fill_median",
+    "fill_to_full",
     "PEAK_MODELS",
     "FILL_KINDS",
     "ROBUST_MAX_PERCENTILE",
@@ -370,15 +374,29 @@ def fill_factor(shape: tuple[int, int], downscale: int, max_grid_px: int | None 
     return f
 
 
+@dataclass
+class CoarseFill:
+    """The fill before it returns to full resolution: ``median``, the colour-weighted median of the
+    measured plane indices on a grid ``factor`` times coarser than the frame (``None``: nothing to
+    fill — kind ``"none"``, or no pixel measured)."""
+
+    median: np.ndarray | None
+    factor: int
+
+
 def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> np.ndarray:
-    """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured)."""
+    """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured):
+    :func:`fill_median`, then :func:`fill_to_full`."""
+    return fill_to_full(fill_median(state, peak, valid, config), peak.index, valid, config)[0]
+
+
+def fill_median(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> CoarseFill:
+    """The fill's median on its grid (see :class:`FillConfig`): the costly part of the fill."""
     index, composite = peak.index, state.composite
     if config.kind == "none" or not valid.any():
         # Nothing measured, nothing to fill from: the map says so (all NaN), as a method without a
         # fill does; the caller reports the 0 % (the viewer shows every pixel as rejected).
-        out = index.astype(np.float32)  # a copy, NaN where not measured
-        np.putmask(out, ~valid, np.float32(np.nan))
-        return out
+        return CoarseFill(None, 1)
     if composite is None:
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
     guide = guide_8bit(composite)
@@ -403,23 +421,56 @@ def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -
         max(1, -(-config.radius_px // f)),
         config.sigma_color,
     )
+    return CoarseFill(med, f)
+
+
+def fill_to_full(
+    coarse: CoarseFill,
+    index: np.ndarray,
+    valid: np.ndarray,
+    config: FillConfig,
+    *pairs: tuple[np.ndarray | None, np.ndarray],
+) -> list[np.ndarray]:
+    """The fill at full resolution (float32 H×W plane index; nothing to fill: ``index`` with NaN
+    where not measured), then each ``(coarse map, full map)`` of ``pairs`` put together alike:
+    pixel by pixel the same choice, the full map's value where the fill keeps the pixel's own
+    index, else the coarse map's. So a pointwise function of the plane index (its distance,
+    :func:`modar.depthmap.index_to_mm`) can be computed on the coarse median and the peak alone:
+    the same values as on the fill's map, for a fraction of the pixels."""
+    if coarse.median is None:
+        return [_measured_only(m, valid) for m in (index, *(full for _, full in pairs))]
+    med, f = coarse.median, coarse.factor
     if f == 1:
         keep = valid & (np.abs(index - med) <= np.float32(config.keep_planes))
-        return np.where(keep, index, med).astype(np.float32)
-    return _upsample_to_data(med, index, valid, f, config.keep_planes)
+        return [np.where(keep, full, c).astype(np.float32) for c, full in ((med, index), *pairs)]
+    return _upsample_to_data(med, index, valid, f, config.keep_planes, pairs)
+
+
+def _measured_only(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """A float32 copy of ``values``, NaN where not measured."""
+    return np.where(valid, values, np.float32(np.nan)).astype(np.float32, copy=False)
 
 
 def _upsample_to_data(
-    med: np.ndarray, index: np.ndarray, valid: np.ndarray, f: int, keep_planes: float
-) -> np.ndarray:
+    med: np.ndarray,
+    index: np.ndarray,
+    valid: np.ndarray,
+    f: int,
+    keep_planes: float,
+    pairs: tuple[tuple[np.ndarray | None, np.ndarray], ...] = (),
+) -> list[np.ndarray]:
     """The coarse median back at full resolution, nearest neighbour (a step stays a step, with no
     invented depths between its sides); a measured pixel within ``keep_planes`` of it keeps its
-    own value. (Bilinear, or keeping pixels close to any of the four coarse neighbours, measured
-    worse on the light field's thin structures: RESULTS-public.md.)"""
+    own value (and ``pairs`` alike: :func:`fill_to_full`). (Bilinear, or keeping pixels close to
+    any of the four coarse neighbours, measured worse on the light field's thin structures:
+    RESULTS-public.md.)"""
     h, w = index.shape
     up = cv2.resize(med, (w, h), interpolation=cv2.INTER_NEAREST)
+    ups = [cv2.resize(c, (w, h), interpolation=cv2.INTER_NEAREST) for c, _ in pairs]
     for rows in stripes(h):  # ``up`` becomes the result: no full-size temporary
         near = np.abs(index[rows] - up[rows]) <= np.float32(keep_planes)
         near &= valid[rows]
         np.copyto(up[rows], index[rows], where=near)
-    return up
+        for other, (_, full) in zip(ups, pairs):
+            np.copyto(other[rows], full[rows], where=near)
+    return [up, *ups]

@@ -143,6 +143,23 @@ def test_stride_counts_and_pixel_positions(stride, expected):
     assert vs == list(range(0, 7, stride))
 
 
+def test_colours_of_the_stride_grid_alone_colour_the_same_points():
+    """A caller that colours only the pixels a stride keeps (⌈H/s⌉×⌈W/s⌉) gets the cloud it would
+    get from the whole image; any other size is refused."""
+    rng = np.random.default_rng(4)
+    depth = rng.uniform(500, 900, (7, 10)).astype(np.float32)
+    depth[rng.random((7, 10)) < 0.3] = np.nan
+    image = (rng.random((7, 10, 3)) * 255).astype(np.uint8)
+    whole = points_from_depth(depth, K_SMALL, colors=image, stride=3, max_points=5, seed=None)
+    grid = points_from_depth(
+        depth, K_SMALL, colors=image[::3, ::3], stride=3, max_points=5, seed=None
+    )
+    for a, b in zip(whole, grid):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="colors is 3×2"):
+        points_from_depth(depth, K_SMALL, colors=image[::4, ::4], stride=3)
+
+
 @pytest.mark.parametrize("seed", [0, 5, None])
 def test_max_points_is_exact_and_deterministic(seed):
     rng = np.random.default_rng(3)

@@ -181,16 +181,103 @@ def test_memo_reruns_only_what_a_change_reaches_and_never_serves_a_stale_result(
     state = sweep(frames, distances, "default")
     memo = Memo()
     first = refine(state, "default", memo=memo)
-    assert memo.misses == 3
+    assert memo.misses == 4  # the peak fit, the selection, the fill's median, the peak's distances
     strict = PRESETS["default"].replace(select__min_peak_db=float(np.median(first.peak_db)))
     second = refine(state, strict, memo=memo)
-    assert memo.misses == 5 and memo.hits == 1  # the peak fit was reused; select and fill ran again
+    # The peak fit and its distances were reused; the selection and the fill ran again.
+    assert memo.misses == 6 and memo.hits == 2
     fresh = refine(state, strict)
     np.testing.assert_array_equal(second.valid, fresh.valid)
     np.testing.assert_array_equal(second.depth_mm, fresh.depth_mm)
     assert not np.array_equal(first.valid, second.valid)
     again = refine(state, "default", memo=memo)
     np.testing.assert_array_equal(again.depth_mm, first.depth_mm)
+
+
+def _spy_conversions(monkeypatch) -> list[tuple[int, ...]]:
+    """Record the shape of every map given to ``index_to_mm`` from now on (wherever it is called
+    from in the pipeline); the conversion itself runs as before."""
+    import modar.depthmap
+    import modar.pipeline
+
+    original, shapes = modar.depthmap.index_to_mm, []
+
+    def spy(index, distances_mm, **kw):
+        shapes.append(np.shape(index))
+        return original(index, distances_mm, **kw)
+
+    monkeypatch.setattr(modar.depthmap, "index_to_mm", spy)
+    monkeypatch.setattr(modar.pipeline, "index_to_mm", spy)
+    return shapes
+
+
+@pytest.mark.parametrize("preset", ["default", "thesis"])
+def test_a_threshold_change_converts_no_full_map_to_mm(monkeypatch, preset: str) -> None:
+    """The peak's index → mm does not depend on the threshold: it is converted once per peak fit
+    (the memo's), and a threshold change converts only the fill's coarse median — the same maps."""
+    frames, distances = _stack(sharp_at=4, n=9, size=64)
+    state = sweep(frames, distances, preset)
+    memo = Memo()
+    first = refine(state, preset, memo=memo)
+    if preset == "default":  # a threshold that rejects about half of the pixels
+        other = PRESETS[preset].replace(select__min_peak_db=float(np.median(first.peak_db)))
+    else:
+        other = PRESETS[preset].replace(select__min_response=float(np.median(state.best)))
+    shapes = _spy_conversions(monkeypatch)
+    r = refine(state, other, memo=memo)
+    assert (
+        64,
+        64,
+    ) not in shapes  # the old refine converted two full maps: the depth and the peak's
+    assert len(shapes) == (1 if preset == "default" else 0)  # the coarse median (the thesis: none)
+    fresh = refine(sweep(frames, distances, preset), other)
+    for name in ("depth_mm", "sparse_mm", "index", "valid"):
+        np.testing.assert_array_equal(getattr(r, name), getattr(fresh, name))
+    assert 0 < r.valid.mean() < 1
+
+
+def _fill_case(h: int, w: int, n: int, seed: int) -> tuple[FocusState, Peak, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    composite = (rng.random((h, w, 3)) * 255).astype(np.uint8)
+    composite[:, w // 2 :] //= 3  # two regions of colour: the median keeps a step
+    index = rng.uniform(-0.5, n - 0.5, (h, w)).astype(np.float32)
+    index[rng.random((h, w)) < 0.2] = rng.integers(0, n, 1)[0]  # on a plane: its own distance
+    st = FocusState(
+        best=np.ones((h, w), np.float32),
+        index=np.zeros((h, w), np.uint8),
+        composite=composite,
+        distances_mm=np.array([1000.0 / (8.0 - 0.7 * i) for i in range(n)]),
+        key=("fill-case", h, w, seed),
+    )
+    return st, Peak(index, np.zeros((h, w), np.float32)), rng.random((h, w)) < 0.6
+
+
+@pytest.mark.parametrize(
+    ("h", "w", "config"),
+    [
+        (20, 26, FillConfig(radius_px=3)),  # too small to coarsen: the median at full size
+        (48, 64, FillConfig(radius_px=3)),  # twice coarser
+        (61, 95, FillConfig(radius_px=3, max_grid_px=1024)),  # 3x, the sizes not multiples of 3
+        (48, 64, FillConfig("none")),
+    ],
+)
+def test_the_depth_maps_are_index_to_mm_of_the_fill_and_of_the_peak_bit_for_bit(h, w, config):
+    """depth_maps converts the coarse median and the peak, not the fill's map: the same floats."""
+    from modar.depthmap import depth_maps, peak_mm
+    from modar.stages import fill_median
+
+    st, peak, valid = _fill_case(h, w, 7, seed=h)
+    for measured in (valid, np.zeros_like(valid)):
+        coarse = fill_median(st, peak, measured, config)
+        index, depth, sparse = depth_maps(st, peak, measured, coarse, peak_mm(st, peak), config)
+        want_index = fill(st, peak, measured, config)
+        for got, want in (
+            (index, want_index),
+            (depth, index_to_mm(want_index, st.distances_mm)),
+            (sparse, index_to_mm(peak.index, st.distances_mm, valid=measured)),
+        ):
+            assert got.dtype == np.float32 and got.shape == (h, w)
+            np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
 
 
 def test_memo_refuses_an_input_without_a_key() -> None:

@@ -416,3 +416,53 @@ def test_marking_the_rejected_pixels_leaves_the_result_and_the_exports_alone(eng
     assert not np.array_equal(plain.depth_image, marked.depth_image)
     assert not np.array_equal(plain.cloud_colors, marked.cloud_colors)
     np.testing.assert_array_equal(plain.cloud_points_m, marked.cloud_points_m)
+
+
+def test_a_threshold_change_in_the_viewer_converts_no_full_map_to_mm(engine, monkeypatch):
+    """The peak's distances are the memo's, once per peak fit: a threshold change converts only
+    the fill's coarse median, and the maps shown are still index_to_mm of the fill and the peak."""
+    import modar.depthmap
+    import modar.pipeline
+
+    settle(engine, threshold=0.5)
+    original, shapes = modar.depthmap.index_to_mm, []
+
+    def spy(index, distances_mm, **kw):
+        shapes.append(np.shape(index))
+        return original(index, distances_mm, **kw)
+
+    monkeypatch.setattr(modar.depthmap, "index_to_mm", spy)
+    monkeypatch.setattr(modar.pipeline, "index_to_mm", spy)
+    settle(engine, threshold=1.0)
+    r = engine.view.result
+    assert 0 < r.measured_rate < 1 and shapes and (120, 160) not in shapes
+    peak = engine.memo.run(modar.pipeline.fit_peak, engine.view.state, r.method.peak)
+    d = r.distances_mm
+    np.testing.assert_array_equal(r.depth_mm, original(r.index, d))
+    np.testing.assert_array_equal(r.sparse_mm, original(peak.index, d, valid=r.valid))
+
+
+@pytest.mark.parametrize(("color_by", "tint"), [("image", True), ("depth", True), ("depth", False)])
+def test_the_cloud_colours_only_the_pixels_it_keeps_as_the_whole_image_would(
+    engine, color_by, tint
+):
+    """The cloud's colours (depth colours, the rejected tint) are computed on its grid alone: the
+    same points and colours as from the full-size colour image."""
+    from modar_viewer import compute
+    from modar_viewer.viewpass import CloudConfig, _k_tuple, cloud
+
+    settle(engine, threshold=1.0)
+    v = engine.view
+    r, K = v.result, v.K
+    picture = (v.depth_image, v.depth_range_mm)
+    config = CloudConfig(2_000, False, _k_tuple(K), "turbo" if color_by == "depth" else None, tint)
+    assert compute.cloud_stride(r.depth_mm.shape, 2_000) > 1
+    full = r.composite
+    if color_by == "depth":
+        full = compute.depth_colors(r.depth_mm, colormap="turbo", range_mm=v.depth_range_mm)
+    if tint:
+        full = compute.mark_rejected(full, ~r.valid)
+    _, want_m, want_colors = compute.cloud_points(r.depth_mm, K, full, max_points=2_000)
+    got = cloud(r, picture if color_by == "depth" else None, config)
+    np.testing.assert_array_equal(got["cloud_points_m"], want_m)
+    np.testing.assert_array_equal(got["cloud_colors"], want_colors)

@@ -48,6 +48,7 @@ __all__ = [
     "mark_rejected",
     "depth_colors",
     "depth_range",
+    "cloud_stride",
     "cloud_points",
     "overhead_picture",
     "FocusCurve",
@@ -257,8 +258,19 @@ def depth_colors(
 
 def depth_range(depth_mm: np.ndarray) -> tuple[float, float] | None:
     """Nearest and farthest known depth (mm), or ``None`` when nothing is known."""
-    finite = depth_mm[np.isfinite(depth_mm)]
+    if depth_mm.size == 0:
+        return None
+    lo, hi = np.fmin.reduce(depth_mm, axis=None), np.fmax.reduce(depth_mm, axis=None)
+    if np.isfinite(lo) and np.isfinite(hi):  # two passes that skip NaN, no copy of the map
+        return float(lo), float(hi)
+    finite = depth_mm[np.isfinite(depth_mm)]  # all unknown, or ±inf to leave out
     return (float(finite.min()), float(finite.max())) if finite.size else None
+
+
+def cloud_stride(shape: tuple[int, ...], max_points: int | None) -> int:
+    """The rows and columns :func:`cloud_points` keeps: every ``stride``-th, for ``max_points``."""
+    size = int(np.prod(shape[:2]))
+    return max(1, math.ceil(math.sqrt(size / max_points))) if max_points else 1
 
 
 def cloud_points(
@@ -274,9 +286,10 @@ def cloud_points(
     Decimated on a regular grid first (every ``stride``-th row and column, so the points tile the
     surface: :func:`point_footprint_mm` sizes them to cover their cell, and a random subset of the
     same count would leave a third of the surface uncovered), then evenly spaced to the cap.
-    A preview (while a slider is being dragged) does the same; its cap is lower.
+    A preview (while a slider is being dragged) does the same; its cap is lower. ``colors`` is
+    the frame's size, or that grid's alone (:func:`cloud_stride`: only its pixels are shown).
     """
-    stride = max(1, math.ceil(math.sqrt(depth_mm.size / max_points))) if max_points else 1
+    stride = cloud_stride(depth_mm.shape, max_points)
     pts_mm, col = points_from_depth(
         depth_mm, K, colors=colors, stride=stride, max_points=max_points, seed=None
     )

@@ -13,6 +13,7 @@ publishes only what the GUI does not show yet.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,7 +42,6 @@ __all__ = [
     "CurveConfig",
     "composite_picture",
     "depth_picture",
-    "depth_colors",
     "cloud",
     "compare_cloud",
     "cloud_colors",
@@ -77,11 +77,15 @@ class PictureConfig:
 
 @dataclass(frozen=True)
 class CloudConfig:
-    """The cloud: at most ``max_points`` (a ``preview`` takes them evenly spaced) through ``K``."""
+    """The cloud: at most ``max_points`` (a ``preview`` takes them evenly spaced) through ``K``,
+    coloured by the composite or, given a ``colormap``, by depth over the depth picture's range;
+    ``tint_rejected``: the pixels the selection rejected tinted (:func:`compute.mark_rejected`)."""
 
     max_points: int
     preview: bool
     K: tuple[tuple[float, ...], ...]
+    colormap: str | None = None
+    tint_rejected: bool = False
 
 
 @dataclass(frozen=True)
@@ -109,17 +113,31 @@ def depth_picture(
     )
 
 
-def depth_colors(
-    result: DepthResult, picture: tuple[np.ndarray, tuple[float, float]], colormap: str
-) -> np.ndarray:
-    """Full-size depth colours (to colour the cloud by depth) over the picture's range."""
-    return compute.depth_colors(result.depth_mm, colormap=colormap, range_mm=picture[1])
-
-
-def cloud_colors(result: DepthResult, colors: np.ndarray | None, config: tuple) -> np.ndarray:
-    """The cloud's colour image (``colors``, else the composite) with the pixels the selection
-    rejected — here filled, so in the cloud — tinted (:func:`compute.mark_rejected`)."""
-    return compute.mark_rejected(result.composite if colors is None else colors, ~result.valid)
+def cloud_colors(
+    result: DepthResult,
+    picture: tuple[np.ndarray, tuple[float, float]] | None,
+    config: CloudConfig,
+) -> np.ndarray | None:
+    """The colours of the pixels the cloud keeps (its grid, :func:`compute.cloud_stride`): the
+    composite's, or the depth's over ``picture``'s range (``config.colormap``), the rejected
+    pixels tinted (``config.tint_rejected``: here filled, so in the cloud). Each is a pixel's own
+    colour: the grid's alone are computed, as the full image's would be at those pixels."""
+    s = compute.cloud_stride(result.depth_mm.shape, config.max_points)
+    grid = (slice(None, None, s), slice(None, None, s))
+    colors = None if result.composite is None else result.composite[grid]
+    if config.colormap is not None and picture is not None:
+        lo, hi = picture[1]
+        if math.isfinite(lo) and math.isfinite(hi):
+            colors = compute.depth_colors(
+                result.depth_mm[grid], colormap=config.colormap, range_mm=(lo, hi)
+            )
+        else:  # an automatic range over every known pixel of the map, as the picture's is not known
+            colors = compute.depth_colors(
+                result.depth_mm, colormap=config.colormap, range_mm=(lo, hi)
+            )[grid]
+    if config.tint_rejected:
+        colors = compute.mark_rejected(colors, ~result.valid[grid])
+    return colors
 
 
 def compare_cloud(result: DepthResult, config: CloudConfig) -> np.ndarray:
@@ -135,12 +153,16 @@ def shows(result: DepthResult, output: str) -> str:
     return "dense" if output == "dense" and result.method.fill.kind != "none" else "sparse"
 
 
-def cloud(result: DepthResult, colors: np.ndarray | None, config: CloudConfig) -> dict[str, Any]:
-    """The 3D cloud in metres (coloured by ``colors``, else the composite) and its overhead picture."""
+def cloud(
+    result: DepthResult,
+    picture: tuple[np.ndarray, tuple[float, float]] | None,
+    config: CloudConfig,
+) -> dict[str, Any]:
+    """The 3D cloud in metres (coloured as :func:`cloud_colors` says) and its overhead picture."""
     pts_mm, pts_m, col = compute.cloud_points(
         result.depth_mm,
         np.array(config.K),
-        result.composite if colors is None else colors,
+        cloud_colors(result, picture, config),
         max_points=config.max_points,
         preview=config.preview,
     )
@@ -392,21 +414,20 @@ class ViewPass:
     ) -> None:
         """The 3D cloud (a preview while a control is dragged) and the overhead picture from it."""
         e, p = self.e, self.p
-        colors = (
-            self.stage("cloud_s", depth_colors, result, picture, p.colormap)
-            if p.color_by == "depth"
-            else None
-        )
-        if p.mark_rejected and shows(result, p.output) == "dense" and not result.valid.all():
-            colors = self.stage("cloud_s", cloud_colors, result, colors, NO_SETTINGS)
+        by_depth = p.color_by == "depth"
+        tint = bool(p.mark_rejected and shows(result, p.output) == "dense")
+        tint = tint and not result.valid.all()
         preview = e._burst and (time.perf_counter() - e._last_change_t) < e.settle_s
-        base = (self.memo.key(result), self.memo.key(colors), int(p.max_points))
+        paint = (p.colormap if by_depth else None, tint)
+        base = (self.memo.key(result), self.memo.key(picture) if by_depth else None, paint)
+        base = (*base, int(p.max_points))
         on_show = e._published.get("cloud")
         if on_show is not None and on_show[0] == base and (preview or not on_show[1]):
             return  # what is shown is current (a preview stays until the control settles)
         n = min(int(p.max_points), e.preview_points) if preview else int(p.max_points)
-        config = CloudConfig(n, preview, _k_tuple(K))
-        self.offer("cloud", (base, preview), **self.stage("cloud_s", cloud, result, colors, config))
+        config = CloudConfig(n, preview, _k_tuple(K), *paint)
+        fields = self.stage("cloud_s", cloud, result, picture if by_depth else None, config)
+        self.offer("cloud", (base, preview), **fields)
 
     # ------------------------------------------------------------------ the compared method
     def compare(

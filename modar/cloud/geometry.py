@@ -48,7 +48,9 @@ def points_from_depth(
         (see :meth:`modar.stack.Camera.intrinsics`).
     colors : ndarray, optional
         H×W (gray) or H×W×3 (RGB) image aligned with the depth map: uint8, uint16 or float in
-        [0, 1]. An alpha channel, if any, is dropped.
+        [0, 1]. An alpha channel, if any, is dropped. With ``stride`` > 1 it may also be the
+        colours of the stride's grid alone (⌈H/stride⌉×⌈W/stride⌉: pixels (0, 0), (0, stride) …),
+        for a caller that colours only the pixels it keeps.
     stride : int
         Use every ``stride``-th row and column of the pixel grid (starting at pixel (0, 0)).
     max_points : int, optional
@@ -79,11 +81,15 @@ def points_from_depth(
         max_points = check_int(max_points, "max_points", minimum=0)
     if seed is not None:
         seed = check_int(seed, "seed", minimum=0)
-    col_img = None if colors is None else check_image(colors, "colors", hw=d.shape)
+    grid = (-(-d.shape[0] // stride), -(-d.shape[1] // stride))
+    on_grid = colors is not None and stride > 1 and np.shape(colors)[:2] == grid
+    col_img = (
+        None if colors is None else check_image(colors, "colors", hw=grid if on_grid else d.shape)
+    )
 
     if stride > 1:
         d = d[::stride, ::stride]
-        if col_img is not None:
+        if col_img is not None and not on_grid:
             col_img = col_img[::stride, ::stride]
     h, w = d.shape
     valid = valid_depth(d)

@@ -14,7 +14,10 @@ bench_real.py does). Three figures (issue 13's viewer targets):
   changes (threshold, sigma, colormap, point size, sweep, method, in turn, each a new value,
   each waited for); its resident set (VmRSS) and peak (VmHWM) after them;
 - threshold: then, in the same process, the server's time for a threshold change, median of 5,
-  with the default method (whose fill reruns) and with the thesis (no fill).
+  with the default method (whose fill reruns) and with the thesis (no fill). Each is an isolated
+  change (1.5 × the settle time after the last, as bench_viewer.py's): one made while the last
+  answer is under the settle time old is a drag, answered by a preview and, once it settles, the
+  full cloud.
 
 Targets: first picture ≤ 3 s after the page opens; RSS ≤ 500 MiB after 50 changes; threshold
 ≤ 150 ms server-side. The table replaces the section between the ``viewer-3mp`` markers of
@@ -159,6 +162,7 @@ def _changes(stack_dir: str, n: int) -> dict[str, float]:
             engine.wait_idle(600)
             times = []
             for k in range(5):
+                time.sleep(engine.settle_s * 1.5)  # an isolated change, not part of a drag
                 rev = engine.view.revision
                 gui.threshold.value = round(0.3 + 0.2 * k, 2) if method == "default" else 1.5 + k
                 engine.wait_idle(600)
