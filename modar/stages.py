@@ -467,10 +467,16 @@ def _upsample_to_data(
     h, w = index.shape
     up = cv2.resize(med, (w, h), interpolation=cv2.INTER_NEAREST)
     ups = [cv2.resize(c, (w, h), interpolation=cv2.INTER_NEAREST) for c, _ in pairs]
-    for rows in stripes(h):  # ``up`` becomes the result: no full-size temporary
-        near = np.abs(index[rows] - up[rows]) <= np.float32(keep_planes)
-        near &= valid[rows]
-        np.copyto(up[rows], index[rows], where=near)
-        for other, (_, full) in zip(ups, pairs):
-            np.copyto(other[rows], full[rows], where=near)
+    index = np.asarray(index, np.float32)
+    fulls = [np.asarray(full, np.float32) for _, full in pairs]
+    measured = np.asarray(valid, bool).view(np.uint8)  # 0/1: the mask of cv2.copyTo
+    keep = float(np.float32(keep_planes))  # the float32 bound, as a float32 comparison reads it
+    # ``up`` becomes the result, stripe by stripe in place: no full-size temporary. OpenCV's
+    # absdiff, compare and masked copy (a NaN compares false, as in NumPy) are ~4x NumPy's here.
+    for rows in stripes(h):
+        near = cv2.compare(cv2.absdiff(index[rows], up[rows]), keep, cv2.CMP_LE)
+        cv2.bitwise_and(near, measured[rows], dst=near)
+        cv2.copyTo(index[rows], near, up[rows])
+        for other, full in zip(ups, fulls):
+            cv2.copyTo(full[rows], near, other[rows])
     return [up, *ups]
