@@ -134,30 +134,42 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
     :data:`LOBE_FLOOR` of the peak. Works on the log codes (:func:`modar.sweep.encode_log`) in
     integers: the sums are exact, and nothing is decoded."""
     k = (codes.shape[0] - 1) // 2
-    c0 = encode_log(best).astype(np.int32)
-    floor = c0 + int(round(np.log(LOBE_FLOOR) * LOG_STEPS)) if LOBE_FLOOR > 0 else np.zeros_like(c0)
-    t = [np.zeros(best.shape, np.int32) for _ in range(3)]  # Σ (code − code0)·x^p over the lobe
+    shape = best.shape
+    c0 = encode_log(best)
+    # A sample is in the lobe above this code (never below 0: code 0 means no such plane).
+    floor = c0.astype(np.int32)
+    floor += int(round(np.log(LOBE_FLOOR) * LOG_STEPS)) if LOBE_FLOOR > 0 else -(2**31 - 1)
+    floor = np.maximum(floor, 0).astype(np.uint16)
+    t = [np.zeros(shape, np.int32) for _ in range(3)]  # Σ (code − code0)·x^p over the lobe
+    drop, jd = np.empty(shape, np.uint16), np.empty(shape, np.int32)
     reach = []
     for side in (-1, 1):
-        alive = np.ones(best.shape, bool)
-        count = np.zeros(best.shape, np.int32)
+        alive = np.ones(shape, bool)
+        count = np.zeros(shape, np.int32)
+        s = [np.zeros(shape, np.int32) for _ in range(3)]  # Σ drop·j^p on this side
         for j in range(1, k + 1):
-            cj = codes[k + side * j].astype(np.int32)
-            alive &= (cj > 0) & ((cj > floor) | (j == 1))
+            cj = codes[k + side * j]
+            alive &= cj > (0 if j == 1 else floor)
             count += alive
-            d = np.where(alive, np.minimum(cj - c0, 0), 0)
-            x = side * j
-            t[0] += d
-            t[1] += d * x
-            t[2] += d * (x * x)
+            # code0 − code, saturated at 0 (the winner is the curve's maximum: it is ≥ 0 anyway).
+            cv2.subtract(c0, cj, dst=drop)
+            drop *= alive
+            s[0] += drop
+            s[1] += np.multiply(drop, j, out=jd)
+            s[2] += np.multiply(drop, j * j, out=jd)
         reach.append(count)
-    solvers = _SOLVERS.setdefault(k, _lobe_solvers(k))
-    rows = solvers[reach[0] * (k + 1) + reach[1]]  # H×W×2×3
+        t[0] -= s[0]
+        t[1] -= s[1] if side > 0 else -s[1]  # x = side · j
+        t[2] -= s[2]
+    # The inverse normal matrix's two rows depend on the lobe's reach alone: six small tables.
+    solvers = _SOLVERS.setdefault(k, _lobe_solvers(k)).reshape(-1, 6)
+    shape_id = reach[0] * (k + 1) + reach[1]
+    r = [np.take(solvers[:, i], shape_id) for i in range(6)]
     tf = [v.astype(np.float32) for v in t]  # in code units: the scale cancels in −c1 / 2c2
-    c1 = rows[..., 0, 0] * tf[0] + rows[..., 0, 1] * tf[1] + rows[..., 0, 2] * tf[2]
-    c2 = rows[..., 1, 0] * tf[0] + rows[..., 1, 1] * tf[1] + rows[..., 1, 2] * tf[2]
+    c1 = r[0] * tf[0] + r[1] * tf[1] + r[2] * tf[2]
+    c2 = r[3] * tf[0] + r[4] * tf[1] + r[5] * tf[2]
     ok = np.isfinite(c2) & (c2 < 0)
-    off = np.divide(-c1, 2 * c2, out=np.zeros(best.shape, np.float32), where=ok)
+    off = np.divide(-c1, 2 * c2, out=np.zeros(shape, np.float32), where=ok)
     return np.clip(off, -MAX_SHIFT_PLANES, MAX_SHIFT_PLANES).astype(np.float32)
 
 

@@ -231,24 +231,23 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     planes = state.extras.get("planes")
     if planes is None:
         return None
-    # One gather per offset from the stripe's planes between two zero planes (0 = no such plane):
-    # a flat take with the offset clipped into the zero planes needs no masks.
+    # One gather per offset from the stripe's planes between k zero planes on each side (0 = no
+    # such plane): every offset lands in the padded stack, so a flat take needs no clip or mask.
     n = planes.shape[0]
     index = state.index[rows]
     r, w = index.shape
-    padded = np.zeros((n + 2, r, w), np.uint16)
-    padded[1 : n + 1] = planes[:, rows]
+    padded = np.zeros((n + 2 * k, r, w), np.uint16)
+    padded[k : k + n] = planes[:, rows]
     flat = padded.reshape(-1)
-    base = np.arange(r * w, dtype=np.intp).reshape(r, w)
+    first = index.astype(np.intp)  # the flat position of plane index − k in the padded stack
+    first *= r * w
+    first += np.arange(r * w, dtype=np.intp).reshape(r, w)
     at = np.empty((r, w), np.intp)
     out = np.zeros((2 * k + 1, r, w), np.uint16)
     for j in range(-k, k + 1):
         if j:
-            np.add(index, np.intp(j + 1), out=at)
-            np.clip(at, 0, n + 1, out=at)
-            at *= r * w
-            at += base
-            np.take(flat, at, out=out[k + j], mode="clip")
+            np.add(first, np.intp((j + k) * r * w), out=at)
+            np.take(flat, at, out=out[k + j])
     return out
 
 
