@@ -162,7 +162,9 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
         t[1] -= s[1] if side > 0 else -s[1]  # x = side · j
         t[2] -= s[2]
     # The inverse normal matrix's two rows depend on the lobe's reach alone: six small tables.
-    solvers = _SOLVERS.setdefault(k, _lobe_solvers(k)).reshape(-1, 6)
+    if k not in _SOLVERS:  # (setdefault would solve them again on every call)
+        _SOLVERS[k] = _lobe_solvers(k)
+    solvers = _SOLVERS[k].reshape(-1, 6)
     shape_id = reach[0] * (k + 1) + reach[1]
     r = [np.take(solvers[:, i], shape_id) for i in range(6)]
     tf = [v.astype(np.float32) for v in t]  # in code units: the scale cancels in −c1 / 2c2
