@@ -147,6 +147,17 @@ DROPPED = [
     "0.306 both, at 12 more bytes a pixel: dropped.",
     "The old default (Tenengrad over a 15 px window, wide fits, reliability in dB, FGS fill, step "
     "sharpening, blended composite): stone 0.529, backgammon 5.50 (RESULTS-public.md before this pipeline).",
+    "Fewer neighbour planes kept by the sweep (k = 4 / 3 instead of 5; the window 1.75 px then): "
+    "backgammon 2.683 / 2.768, bad-1 0.172 / 0.212 (k = 5: 2.666, 0.140): k stays 5.",
+    "A narrower energy window than 1.5 px, 1.33 / 1.25 px: stone 0.387 / 0.391 (past 0.9 × SML's "
+    "0.429 = 0.386), backgammon 2.333 / 2.294, pcb card 1.724 / 1.71 (1.75 px: 0.382 / 2.666 / 1.788; "
+    "1.5 px, chosen: 0.384 / 2.481 / 1.750).",
+    "The barcode card, diagnosed (default, 1.75 px): 55 % of the card's pixels peak more than one plane "
+    "from the card's plane, and their winning energy is only ~4 dB (median) below the correct pixels' "
+    "(−9.9 against −6.0 dB under the strongest response within 32 px; peak over mean 3.7 against 4.7 "
+    "dB): no threshold on either separates them. Rejecting pixels more than 10–20 dB under the "
+    "strongest within 16–32 px, then the same fill: card 1.786 / 1.716 / 1.752 (R16/10 dB, R32/10 dB, "
+    "R32/20 dB) against 1.788: dropped.",
 ]
 
 
