@@ -64,18 +64,23 @@ def depth_maps(
 
 
 def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.ndarray:
-    known = np.isfinite(x)
-    if not known.all():
-        x = np.where(known, x, np.float32(0.0))
-    i0 = np.clip(np.floor(x), 0, dpt.size - 2).astype(np.int32)
-    frac = x - i0  # beyond the ends: < 0 or > 1, continuing the end spacings
-    out = dpt[i0]
-    out += frac * (dpt[i0 + 1] - out)
+    last = dpt.size - 2
+    # The interval's first plane; NaN picks plane 0 (fmax ignores NaN), its result is NaN anyway.
+    i0f = np.fmin(np.fmax(np.floor(x), np.float32(0)), np.float32(last))
+    frac = x - i0f  # beyond the ends: < 0 or > 1, continuing the end spacings; NaN stays NaN
+    i0 = i0f.astype(np.int32)
+    steps = dpt[1:] - dpt[:-1]  # float32, as dpt[i0 + 1] − dpt[i0] pixel by pixel
+    out = np.take(steps, i0)
+    out *= frac
+    out += np.take(dpt, i0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        mm = np.where(out > 0, np.float32(1000.0) / out, np.float32(np.inf)).astype(np.float32)
+        mm = np.divide(np.float32(1000.0), out, dtype=np.float32)
+        np.copyto(mm, np.float32(np.inf), where=out <= 0)  # beyond the far end: infinitely far
     on_plane = frac == 0  # a plane's own distance exactly, not through a float32 round trip
-    mm[on_plane] = planes_mm[i0[on_plane]]
-    mm[~known] = np.nan
+    np.copyto(mm, np.take(planes_mm, i0), where=on_plane)
+    known = np.isfinite(x)
+    if not known.all():  # ±inf in: unknown out, as NaN is
+        np.copyto(mm, np.float32(np.nan), where=~known)
     return mm
 
 
