@@ -13,9 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
-from .focus import LaplacianEnergy, LoG, noise_sigma, to_gray
+from .focus import LaplacianEnergy, LoG, gaussian_ksize, noise_sigma, to_gray
 from .stages import FillConfig, PeakConfig, SelectConfig
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "adapt_to_noise",
     "for_frame",
     "NOISE_REF_GRAY",
+    "laplacian_noise_gain",
 ]
 
 MEASURE_KINDS = ("log", "laplacian-energy")
@@ -64,8 +66,8 @@ class MeasureConfig:
     sigma_px: float = 0.0
     window_sigma_px: float = 1.5
     registration: str = "optics"
-    #: The energy window grows with the sensor noise (see :func:`adapt_to_noise`); ``False``:
-    #: ``window_sigma_px`` as given (also what a resolved config says).
+    #: The energy's pre-smoothing grows with the sensor noise (see :func:`adapt_to_noise`);
+    #: ``False``: ``sigma_px`` as given (also what a resolved config says).
     noise_adaptive: bool = True
 
     def __post_init__(self) -> None:
@@ -122,24 +124,60 @@ PRESETS: dict[str, Method] = {
 }
 
 
-#: Noise (gray levels, :func:`modar.focus.noise_sigma`) up to which the energy window stays at
-#: ``window_sigma_px``: the public development suite's sets lie at 0.3 … 0.55, where 1.5 px was
-#: chosen; our renderer's noise levels lie at 0.8 / 1.4 / 2.7 (low / nominal / high).
+#: Noise (gray levels, :func:`modar.focus.noise_sigma`) up to which the energy measures the frames
+#: as they are: the public development suite's sets lie at 0.28 … 0.61 (first frames; vdff-sim at
+#: 4.4), where the measure was chosen; our renderer's noise levels lie at 0.8 / 1.4 / 2.8 (low /
+#: nominal / high, textured scenes).
 NOISE_REF_GRAY = 0.6
-#: The largest window the noise may ask for, pixels.
-MAX_WINDOW_SIGMA_PX = 8.0
+
+
+def laplacian_noise_gain(sigma_px: float) -> float:
+    """The Laplacian energy's response to white noise of unit variance after a Gaussian
+    pre-smoothing of ``sigma_px`` (the kernel :class:`~modar.focus.LaplacianEnergy` applies: the
+    sum of its squared coefficients): 20 without smoothing, falling as ~sigma⁻⁶."""
+    g = np.ones(1)
+    if sigma_px > 0:
+        g = cv2.getGaussianKernel(gaussian_ksize(sigma_px), sigma_px, cv2.CV_64F).ravel()
+    k = np.pad(np.outer(g, g), 1)
+    lap = -4.0 * k
+    lap[1:] += k[:-1]
+    lap[:-1] += k[1:]
+    lap[:, 1:] += k[:, :-1]
+    lap[:, :-1] += k[:, 1:]
+    return float((lap * lap).sum())
+
+
+def _presmoothing_for(noise_gray: float) -> float:
+    """The pre-smoothing (px) whose noise gain is ``(NOISE_REF_GRAY / noise)²`` of the unsmoothed
+    Laplacian's (bisection; 0 at or below the reference)."""
+    ratio = float(noise_gray) / NOISE_REF_GRAY
+    if ratio <= 1.0:
+        return 0.0
+    target = laplacian_noise_gain(0.0) / (ratio * ratio)
+    lo, hi = 0.0, 4.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if laplacian_noise_gain(mid) > target else (lo, mid)
+    return hi
 
 
 def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
-    """``method`` with its energy window set for frames of this noise level.
+    """``method`` with its energy's pre-smoothing set for frames of this noise level.
 
-    The windowed energy of pure noise fluctuates as 1/√(window area); keeping that share of a
-    faint texture's energy the same at a higher noise means a window whose radius grows in
-    proportion to the noise: ``window × max(1, noise / NOISE_REF_GRAY)``, at most
-    :data:`MAX_WINDOW_SIGMA_PX`. The result is resolved (``noise_adaptive=False``): measuring with it
-    needs no noise estimate, and its config keys the frames' responses. (Our renderer, textured
-    scenes, dense MAE in planes at low / nominal / high noise: 0.142 / 0.395 / 0.826 with the
-    fixed window (1.75 px then), 0.137 / 0.242 / 0.544 adapted; RESULTS-accuracy.md.)
+    The 3×3 Laplacian's response to white noise of sigma n is n²·20 (:func:`laplacian_noise_gain`)
+    — a floor under every plane's energy, and its fluctuation, that flattens a faint texture's
+    focus curve. A Gaussian pre-smoothing of sigma s scales it by gain(s)/20, falling as ~s⁻⁶,
+    while a texture's energy falls far slower, so the smallest s with n²·gain(s) = ref²·20 keeps
+    the noise's share of the energy what it was at :data:`NOISE_REF_GRAY`, where the measure was
+    chosen: 0.41 / 0.53 / 0.68 / 0.80 px at noise 0.8 / 1.4 / 2.8 / 4.4 (``sigma_px`` if that is
+    larger). The window stays as configured: widening it (the rule this replaces, window × noise /
+    ref) only averages the fluctuation, at the cost of mixing neighbouring depths. The result is
+    resolved (``noise_adaptive=False``): measuring with it needs no noise estimate, and its config
+    keys the frames' responses. The public suite's stone and backgammon with white noise of 1.4 /
+    2.7 gray levels added (RESULTS-noise.md), MAE in planes: widening the window 0.411 / 0.508 and
+    3.48 / 5.35, no adaptation 0.413 / 0.510 and 2.52 / 3.46, so 0.372 / 0.382 and 2.63 / 2.91
+    (SML 0.439 / 0.504 and 4.09 / 4.86). Our renderer's textured stacks, dense MAE at low /
+    nominal / high noise: 0.169 / 0.254 / 0.510 widening the window, 0.163 / 0.188 / 0.240 so.
     """
     m = get_method(method)
     mc = m.measure
@@ -147,15 +185,13 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
         return m
     if not np.isfinite(noise_gray) or noise_gray < 0:
         raise ValueError(f"noise_gray must be a finite number ≥ 0, got {noise_gray!r}")
-    window = min(
-        MAX_WINDOW_SIGMA_PX, mc.window_sigma_px * max(1.0, float(noise_gray) / NOISE_REF_GRAY)
-    )
-    return m.replace(measure__window_sigma_px=round(window, 2), measure__noise_adaptive=False)
+    sigma = max(mc.sigma_px, round(_presmoothing_for(noise_gray), 2))
+    return m.replace(measure__sigma_px=sigma, measure__noise_adaptive=False)
 
 
 def for_frame(method: str | Method, image: np.ndarray) -> Method:
-    """``method`` resolved for frames like ``image`` (the sweep's first, as recorded): its energy
-    window adapted to their noise (:func:`adapt_to_noise`). One rule for the CLI, the viewer and
+    """``method`` resolved for frames like ``image`` (the sweep's first, as recorded): its energy's
+    pre-smoothing adapted to their noise (:func:`adapt_to_noise`). One rule for the CLI, the viewer and
     the benchmarks. A method that does not adapt comes back as it is, with no noise estimate."""
     m = get_method(method)
     if m.measure.kind != "laplacian-energy" or not m.measure.noise_adaptive:

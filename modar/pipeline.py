@@ -86,7 +86,7 @@ def sweep(
     curve_sum: bool = True,
 ) -> FocusState:
     """Steps 1–3: every frame measured and folded into the running best, one at a time. A
-    noise-adaptive measure takes its window from the first frame's noise (the state's key and
+    noise-adaptive measure takes its pre-smoothing from the first frame's noise (the state's key and
     ``refine``'s result carry the resolved method)."""
     m = get_method(method)
     acc = measure = None

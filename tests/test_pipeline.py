@@ -520,16 +520,20 @@ def test_the_fill_reaches_pixels_far_from_any_measured_one():
     assert none.dtype == np.float32 and np.isnan(none).all()
 
 
-def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
+def test_the_energy_pre_smoothing_grows_with_the_noise_and_only_then() -> None:
     from modar.focus import noise_sigma
-    from modar.method import NOISE_REF_GRAY, adapt_to_noise
+    from modar.method import NOISE_REF_GRAY, adapt_to_noise, laplacian_noise_gain
 
     d = PRESETS["default"]
-    assert adapt_to_noise(d, 0.3).measure.window_sigma_px == d.measure.window_sigma_px
-    assert adapt_to_noise(d, 2 * NOISE_REF_GRAY).measure.window_sigma_px == pytest.approx(
-        2 * d.measure.window_sigma_px
-    )
-    assert adapt_to_noise(d, 100.0).measure.window_sigma_px == 8.0
+    assert laplacian_noise_gain(0.0) == pytest.approx(20.0)
+    quiet = adapt_to_noise(d, 0.3).measure
+    assert quiet.sigma_px == 0.0 and quiet.window_sigma_px == d.measure.window_sigma_px
+    loud = adapt_to_noise(d, 2 * NOISE_REF_GRAY).measure
+    # The noise's energy brought back to the reference's; the window left as configured.
+    assert laplacian_noise_gain(loud.sigma_px) == pytest.approx(20.0 / 4, rel=0.03)
+    assert loud.window_sigma_px == d.measure.window_sigma_px and not loud.noise_adaptive
+    assert 2.0 < adapt_to_noise(d, 100.0).measure.sigma_px < 3.0  # gain ~s⁻⁶: it grows slowly
+    assert adapt_to_noise(d.replace(measure__sigma_px=1.5), 2.0).measure.sigma_px == 1.5
     assert adapt_to_noise(PRESETS["thesis"], 5.0) == PRESETS["thesis"]
     rng = np.random.default_rng(0)
     flat = 128 + rng.normal(0, 2.0, (200, 200))
@@ -537,10 +541,25 @@ def test_the_energy_window_grows_with_the_noise_and_only_then() -> None:
     frames, distances = _stack(sharp_at=3)
     noisy = [np.clip(f + rng.normal(0, 3.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
     state = sweep(noisy, distances, "default")
-    assert (
-        state.method.measure.window_sigma_px > PRESETS["default"].measure.window_sigma_px
-        and state.key[1] == state.method.measure
+    assert state.method.measure.sigma_px > 0 and state.key[1] == state.method.measure
+
+
+def test_the_adapted_energy_of_noise_stays_at_the_reference_level() -> None:
+    """White noise 4x the reference, measured as adapted, gives the energy that noise at the
+    reference gives unsmoothed (the principle of :func:`modar.method.adapt_to_noise`)."""
+    from modar.method import NOISE_REF_GRAY, adapt_to_noise, make_measure
+
+    rng = np.random.default_rng(1)
+    shape = (256, 256)
+    ref = make_measure(PRESETS["default"].measure)(
+        (128 + rng.normal(0, NOISE_REF_GRAY, shape)).astype(np.float32)
     )
+    adapted = adapt_to_noise("default", 4 * NOISE_REF_GRAY)
+    loud = make_measure(adapted.measure)(
+        (128 + rng.normal(0, 4 * NOISE_REF_GRAY, shape)).astype(np.float32)
+    )
+    inner = (slice(8, -8), slice(8, -8))
+    assert float(loud[inner].mean()) == pytest.approx(float(ref[inner].mean()), rel=0.1)
 
 
 def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:

@@ -191,7 +191,7 @@ def method_of(p: Params) -> Method:
         ref.measure, registration=base.measure.registration, **{ctl.sigma_field: float(p.sigma_px)}
     )
     if getattr(measure, ctl.sigma_field) != getattr(ref.measure, ctl.sigma_field):
-        # A window the user set is taken as given, not grown with the stack's noise.
+        # A window the user set is taken as given, with no noise adaptation (no pre-smoothing).
         measure = dataclasses.replace(measure, noise_adaptive=False)
     # Both floors are in the measure's terms: the one the threshold does not set comes with it.
     floors = {

@@ -213,7 +213,7 @@ class ViewPass:
         self.stack = stack = e.source.stack
         if stack is None:
             raise ValueError(f"no frames yet: {e._capture_error or 'capture a sweep'}")
-        # The controls' method (a ValueError shows in the status), its energy window resolved
+        # The controls' method (a ValueError shows in the status), its energy pre-smoothing resolved
         # for the stack's noise as modar depth resolves it (first frame, cached per stack).
         self.method = adapt_to_noise(
             method_of(p),

@@ -158,6 +158,12 @@ DROPPED = [
     "dB): no threshold on either separates them. Rejecting pixels more than 10–20 dB under the "
     "strongest within 16–32 px, then the same fill: card 1.786 / 1.716 / 1.752 (R16/10 dB, R32/10 dB, "
     "R32/20 dB) against 1.788: dropped.",
+    "The energy window widened with the noise (window × noise / 0.6 gray levels, at most 8 px; the rule "
+    "until 2026-12-22), replaced by a pre-smoothing that holds the noise's energy at the reference level: "
+    "with 1.4 / 2.7 gray levels of noise added (bench_noise.py) stone 0.411 / 0.508 and backgammon "
+    "3.48 / 5.35, worse than no adaptation (0.413 / 0.510, 2.52 / 3.46); the pre-smoothing 0.372 / 0.382, "
+    "2.63 / 2.91. vdff-sim (noise 4.4, no ground truth) odd/even 0.410 -> 0.474: the 8 px window it "
+    "had smoothed, which that score rewards.",
 ]
 
 
