@@ -293,6 +293,11 @@ class LaplacianEnergy:
             )
         self.window_sigma_px = float(window_sigma_px)
         self.sigma = float(sigma)
+        self._pre_kernel = (
+            cv2.getGaussianKernel(gaussian_ksize(self.sigma), self.sigma, cv2.CV_32F)
+            if self.sigma > 0
+            else None
+        )
         self._buf: np.ndarray | None = None
 
     def __repr__(self) -> str:
@@ -325,11 +330,9 @@ class LaplacianEnergy:
 
     def _stripe(self, gray: np.ndarray, buf: np.ndarray, blur: np.ndarray) -> np.ndarray:
         src = gray
-        if self.sigma > 0:
-            k = gaussian_ksize(self.sigma)
-            src = cv2.GaussianBlur(
-                gray.astype(np.float32), (k, k), self.sigma, borderType=cv2.BORDER_REPLICATE
-            )
+        if self.sigma > 0:  # straight from the frame's dtype to float32 (no converted copy)
+            g = self._pre_kernel
+            src = cv2.sepFilter2D(gray, cv2.CV_32F, g, g, borderType=cv2.BORDER_REPLICATE)
         if src.dtype == np.uint8:
             # Exact in int16 (|Δ| ≤ 1020) and its square exact in float32: the same energy as a
             # float Laplacian, in half the time.
