@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .stages import CoarseFill, FillConfig, Peak, fill_to_full
+from .stages import CoarseFill, FillConfig, Peak, fill_to_full, measured_only
 from .stripes import stripes
 from .sweep import FocusState
 
@@ -55,7 +55,7 @@ def depth_maps(
     coarse median (:func:`~modar.stages.fill_to_full`) — the conversion is pointwise, so the same
     choice of the same values gives the same map. Without a fill (or nothing to fill from) the
     depth map is the measured pixels' map: one array for both."""
-    sparse = np.where(valid, peak_distances_mm, np.float32(np.nan)).astype(np.float32, copy=False)
+    sparse = measured_only(peak_distances_mm, valid)
     if coarse.median is None:
         return fill_to_full(coarse, peak.index, valid, config)[0], sparse, sparse
     coarse_mm = index_to_mm(coarse.median, state.distances_mm)

@@ -47,6 +47,7 @@ __all__ = [
     "FILL_KINDS",
     "ROBUST_MAX_PERCENTILE",
     "guide_8bit",
+    "measured_only",
 ]
 
 PEAK_MODELS = ("none", "gauss3", "log-parabola")
@@ -361,7 +362,7 @@ def _weighted_median(
     # OpenCV clusters a colour guide's colours from a random start: a fixed seed makes the map
     # the same every run (a cache, and a test, must see the same map twice).
     cv2.setRNGSeed(0)
-    src = np.where(valid, index, np.float32(0.0)).astype(np.float32)
+    src = measured_only(index, valid, 0.0)
     med = cv2.ximgproc.weightedMedianFilter(
         guide,
         src,
@@ -452,7 +453,7 @@ def fill_to_full(
     :func:`modar.depthmap.index_to_mm`) can be computed on the coarse median and the peak alone:
     the same values as on the fill's map, for a fraction of the pixels."""
     if coarse.median is None:
-        return [_measured_only(m, valid) for m in (index, *(full for _, full in pairs))]
+        return [measured_only(m, valid) for m in (index, *(full for _, full in pairs))]
     med, f = coarse.median, coarse.factor
     if f == 1:
         keep = valid & (np.abs(index - med) <= np.float32(config.keep_planes))
@@ -460,9 +461,12 @@ def fill_to_full(
     return _upsample_to_data(med, index, valid, f, config.keep_planes, pairs)
 
 
-def _measured_only(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """A float32 copy of ``values``, NaN where not measured."""
-    return np.where(valid, values, np.float32(np.nan)).astype(np.float32, copy=False)
+def measured_only(values: np.ndarray, valid: np.ndarray, fill: float = np.nan) -> np.ndarray:
+    """A float32 copy of ``values`` where measured, ``fill`` (NaN) elsewhere: a fill and OpenCV's
+    masked copy (8x ``np.where`` on a 3 MP map with a scattered mask)."""
+    out = np.full(np.shape(values), fill, np.float32)
+    cv2.copyTo(np.asarray(values, np.float32), np.asarray(valid, bool).view(np.uint8), out)
+    return out
 
 
 def _upsample_to_data(

@@ -657,3 +657,15 @@ def test_the_ring_store_is_right_when_taken_mid_sweep_and_after(n) -> None:
     np.testing.assert_array_equal(
         neighbour_window(acc.state(copy=False), k, slice(0, 40)), expected(total)
     )
+
+
+def test_measured_only_is_np_where_for_any_layout() -> None:
+    from modar.stages import measured_only
+
+    rng = np.random.default_rng(3)
+    values = rng.random((40, 60)).astype(np.float32)
+    values[5, 7] = np.nan
+    valid = rng.random((40, 60)) > 0.4
+    for v, m in ((values, valid), (values[::2, 1::3], valid[::2, 1::3]), (values.T, valid.T)):
+        assert np.array_equal(measured_only(v, m), np.where(m, v, np.nan), equal_nan=True)
+        assert np.array_equal(measured_only(v, m, 0.0), np.where(m, v, 0.0), equal_nan=True)
