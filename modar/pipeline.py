@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -180,13 +180,23 @@ def depth_from_stack(
 
     m = get_method(method)
     reg = register_stack(stack, m.measure.registration)
+    images = stack.iter_images()
     if reg is not None:  # the noise of the first frame as recorded: a registration smooths it
-        m = for_frame(m, stack.image(0))  # (unregistered, the sweep resolves it on that frame)
-    frames = prefetched(warp_frames(stack.iter_images(), reg))  # decoded one ahead, on a thread
+        first = [next(images)]  # (unregistered, the sweep resolves it on that frame)
+        m = for_frame(m, first[0])
+        images = _after(first, images)  # decoded once
+    frames = prefetched(warp_frames(images, reg))  # decoded one ahead, on a thread
     # One shot: the focus curve's sum only when the selection reads the peak's dB.
     need_sum = m.select.min_peak_db > 0
     state = sweep(frames, list(stack.distances_mm), m, progress=progress, curve_sum=need_sum)
     return refine(state, m, release=True, after_peak=after_peak), reg
+
+
+def _after(first: list[np.ndarray], rest: Iterator[np.ndarray]) -> Iterator[np.ndarray]:
+    """``first``'s one frame, then ``rest``: the list is emptied as it is yielded, so the frame is
+    not held while the others are measured."""
+    yield first.pop()
+    yield from rest
 
 
 def depth_from_focus(

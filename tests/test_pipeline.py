@@ -669,3 +669,24 @@ def test_measured_only_is_np_where_for_any_layout() -> None:
     for v, m in ((values, valid), (values[::2, 1::3], valid[::2, 1::3]), (values.T, valid.T)):
         assert np.array_equal(measured_only(v, m), np.where(m, v, np.nan), equal_nan=True)
         assert np.array_equal(measured_only(v, m, 0.0), np.where(m, v, 0.0), equal_nan=True)
+
+
+def test_a_registered_stack_decodes_each_frame_once(monkeypatch) -> None:
+    """The noise of the first frame as recorded (before the warp) is read from the frame the
+    sweep measures: no second decode of frame 0."""
+    from modar.pipeline import depth_from_stack
+    from modar.register import register_stack
+    from modar.stack import FocalStack
+
+    frames, distances = _stack(sharp_at=3)
+    rng = np.random.default_rng(5)
+    noisy = [np.clip(f + rng.normal(0, 3.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
+    meta = [{"magnification": 1.0 + 0.002 * i} for i in range(len(noisy))]
+    stack = FocalStack.from_arrays(noisy, settings=distances, frame_meta=meta)
+    assert register_stack(stack, PRESETS["default"].measure.registration) is not None
+    calls: list[int] = []
+    image = FocalStack.image
+    monkeypatch.setattr(FocalStack, "image", lambda self, i: calls.append(i) or image(self, i))
+    result, reg = depth_from_stack(stack, "default")
+    assert reg is not None and sorted(calls) == list(range(len(stack)))
+    assert result.method.measure.sigma_px > 0  # resolved for the frames' noise, as recorded
