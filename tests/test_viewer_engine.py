@@ -462,3 +462,25 @@ def test_without_a_camera_block_the_viewer_guesses_the_intrinsics_modar_depth_do
     assert guessed
     np.testing.assert_allclose(K, _intrinsics(None, 1024, 768, ASSUMED_HFOV_DEG, []))
     assert K[0, 0] == pytest.approx(512 / np.tan(np.radians(ASSUMED_HFOV_DEG / 2)))
+
+
+def test_the_freed_heap_goes_back_once_the_viewer_rests(engine, monkeypatch):
+    """Not after every pass (the next one would fault its pages in afresh) but when no change
+    came for TRIM_IDLE_S."""
+    import time
+
+    import modar_viewer.engine as engine_module
+
+    trims: list[float] = []
+    monkeypatch.setattr(engine_module, "release_free_memory", lambda: trims.append(1.0) or True)
+    monkeypatch.setattr(engine_module, "TRIM_IDLE_S", 600.0)
+    for t in (1.0, 2.0, 3.0):
+        settle(engine, threshold=t)
+    assert trims == []  # three passes, no rest yet
+    monkeypatch.setattr(engine_module, "TRIM_IDLE_S", 0.0)
+    settle(engine, threshold=4.0)
+    deadline = time.monotonic() + TIMEOUT_S
+    while not trims and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert trims  # the rest came: given back
+    assert engine.wait_idle(TIMEOUT_S) and engine.view.result is not None

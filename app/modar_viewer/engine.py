@@ -82,6 +82,11 @@ from .viewpass import ViewPass, add_time, one_line
 __all__ = ["Engine", "Sink"]
 
 
+#: Seconds without a change after which the worker gives the freed heap back to the system
+#: (``malloc_trim``). Trimming after every pass made the next one fault its pages in afresh: a
+#: threshold change on the 3 MP pcb stack 146 -> 135 ms (median of 9) when it reuses them.
+TRIM_IDLE_S = 1.0
+
 #: What the memo may hold (bytes of arrays): about two settings' results of a 3 MP stack.
 MEMO_BYTES = 192 * 2**20
 
@@ -143,6 +148,7 @@ class Engine:
         self._burst = False  # the newest change came soon after the previous one (a drag)
         self._threshold_drag = False  # ... and it moved only threshold-type controls
         self._settle_at: float | None = None
+        self._trim_at: float | None = None  # when the freed heap goes back (see TRIM_IDLE_S)
         self._thread: threading.Thread | None = None
         self._view = View()
         self.last_publish: PublishRecord | None = None
@@ -341,12 +347,12 @@ class Engine:
                     return "pass", (self._params, self._gen)
                 self._idle = True
                 self._cond.notify_all()
-                wait = (
-                    None
-                    if self._settle_at is None
-                    else max(0.0, self._settle_at - time.perf_counter())
-                )
-                self._cond.wait(wait)
+                now = time.perf_counter()
+                if self._trim_at is not None and now >= self._trim_at:
+                    self._trim_at = None
+                    return "trim", None  # idle: no pass will reuse the pages soon
+                due_at = [t for t in (self._settle_at, self._trim_at) if t is not None]
+                self._cond.wait(max(0.0, min(due_at) - now) if due_at else None)
 
     def _run(self) -> None:
         while True:
@@ -355,16 +361,21 @@ class Engine:
                 return
             kind, payload = job
             try:
-                if kind == "action":
+                if kind == "trim":
+                    release_free_memory()
+                elif kind == "action":
                     name, fn = payload
                     fn()
                 else:
                     params, gen = payload
                     self._pass(params, gen)
                     self._finish(gen)
-                    # The pass's temporaries are freed: give their pages back, so that the
-                    # process holds its caches and not the high-water mark of every pass.
-                    release_free_memory()
+                    # The pass's temporaries are freed: their pages go back to the system
+                    # once the viewer rests, so that it holds its caches and not the
+                    # high-water mark of every pass (while controls move, the next pass
+                    # reuses them: no page faults).
+                    with self._cond:
+                        self._trim_at = time.perf_counter() + TRIM_IDLE_S
             except _Stale:
                 continue
             except SweepCancelled:

@@ -13,11 +13,13 @@ bench_real.py does). Three figures (issue 13's viewer targets):
 - memory: in a second process, the viewer's engine and GUI run in-process and take 50 control
   changes (threshold, sigma, colormap, point size, sweep, method, in turn, each a new value,
   each waited for); its resident set (VmRSS) and peak (VmHWM) after them;
+  — at the last change, and at rest (``TRIM_IDLE_S`` later, when the viewer has given its
+  freed heap back);
 - threshold: then, in the same process, the server's time for a threshold change, median of 5,
   with the default method (whose fill reruns) and with the thesis (no fill). Each is an isolated
   change (1.5 × the settle time after the last, as bench_viewer.py's): one made while the last
   answer is under the settle time old is a drag, answered by a preview and, once it settles, the
-  full cloud.
+  full cloud. The default's also each after a rest (its pass faults its pages in afresh).
 
 Targets: first picture ≤ 3 s after the page opens; RSS ≤ 500 MiB after 50 changes; threshold
 ≤ 150 ms server-side. The table replaces the section between the ``viewer-3mp`` markers of
@@ -38,6 +40,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from modar_viewer.engine import TRIM_IDLE_S
 
 HERE = Path(__file__).resolve().parent
 PCB = HERE.parents[2] / "shared" / "data" / "focus-stack-pcb"
@@ -155,26 +159,35 @@ def _changes(stack_dir: str, n: int) -> dict[str, float]:
             name, handle, value = steps[i % len(steps)]
             handle(i).value = value(i // len(steps))
             engine.wait_idle(600)
-        rss, hwm = _rss_mib()
-        # Then the threshold alone, per method (its cost is the method's: the default fills).
-        for method in ("default", "thesis"):
-            gui.method.value = method
+        busy_rss, hwm = _rss_mib()
+        time.sleep(TRIM_IDLE_S + 0.5)  # at rest: the freed heap given back
+        rss = _rss_mib()[0]
+        # Then the threshold alone, per method (its cost is the method's: the default fills),
+        # isolated changes while the controls are in use, and (default) each after a rest.
+        for method, pause in (
+            ("default", engine.settle_s * 1.5),
+            ("thesis", engine.settle_s * 1.5),
+            ("default after a rest", TRIM_IDLE_S + 0.5),
+        ):
+            gui.method.value = method.split()[0]
             engine.wait_idle(600)
             times = []
             for k in range(5):
-                time.sleep(engine.settle_s * 1.5)  # an isolated change, not part of a drag
+                time.sleep(pause)  # an isolated change, not part of a drag
                 rev = engine.view.revision
-                gui.threshold.value = round(0.3 + 0.2 * k, 2) if method == "default" else 1.5 + k
+                gui.threshold.value = round(0.3 + 0.2 * k, 2) if method != "thesis" else 1.5 + k
                 engine.wait_idle(600)
                 answers = [r for r in list(engine.publish_log) if r.revision > rev]
                 times.append(max(r.done_t for r in answers) - min(r.change_t for r in answers))
             thresholds[method] = statistics.median(times)
     return {
         "start_rss_mib": start_rss,
+        "busy_rss_mib": busy_rss,
         "rss_mib": rss,
         "hwm_mib": hwm,
         "threshold_s": thresholds["default"],
         "threshold_thesis_s": thresholds["thesis"],
+        "threshold_rested_s": thresholds["default after a rest"],
         "changes": n,
     }
 
@@ -200,12 +213,16 @@ def section(label: str, first: dict[str, float], mem: dict[str, float]) -> str:
         f"| every picture in, from the page opening | {first['from_page_s']:.2f} s |  |",
         f"| every picture in, from the process start | {first['from_start_s']:.2f} s |  |",
         f"| RSS after the first picture | {mem['start_rss_mib']:.0f} MiB |  |",
-        f"| RSS after {mem['changes']} changes | {mem['rss_mib']:.0f} MiB | ≤ 500 MiB |",
+        f"| RSS at the last of {mem['changes']} changes | {mem['busy_rss_mib']:.0f} MiB |  |",
+        f"| RSS after {mem['changes']} changes, at rest ({TRIM_IDLE_S:g} s on) | {mem['rss_mib']:.0f}"
+        " MiB | ≤ 500 MiB |",
         f"| peak RSS over them | {mem['hwm_mib']:.0f} MiB |  |",
         f"| threshold change, server, default (median of 5) | {1000 * mem['threshold_s']:.0f} ms"
         " | ≤ 150 ms |",
         f"| threshold change, server, thesis (median of 5) | {1000 * mem['threshold_thesis_s']:.0f}"
         " ms |  |",
+        f"| threshold change, server, default, each after a rest (median of 5) | "
+        f"{1000 * mem['threshold_rested_s']:.0f} ms |  |",
         END,
     ]
     return "\n".join(lines) + "\n"
