@@ -108,6 +108,9 @@ def noise_sigma(gray: np.ndarray) -> float:
     return float(np.sqrt(np.pi / 2.0) / 6.0 * total / ((h - 2) * (g.shape[1] - 2)))
 
 
+#: The Laplacian energy's window radius in sigmas (see :class:`LaplacianEnergy`).
+WINDOW_RADIUS_SIGMAS = 2.5
+
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
 
@@ -293,6 +296,12 @@ class LaplacianEnergy:
             )
         self.window_sigma_px = float(window_sigma_px)
         self.sigma = float(sigma)
+        #: The window's kernel covers ±2.5 sigma (98.8 % of its weight on each axis; the
+        #: public suite's scores moved by < 1e-3 from ±3 sigma): 9 taps at 1.5 px, not 11 —
+        #: 15 % of the window's time.
+        self.window_ksize = max(
+            3, 2 * int(math.ceil(WINDOW_RADIUS_SIGMAS * self.window_sigma_px)) + 1
+        )
         self._pre_kernel = (
             cv2.getGaussianKernel(gaussian_ksize(self.sigma), self.sigma, cv2.CV_32F)
             if self.sigma > 0
@@ -307,7 +316,7 @@ class LaplacianEnergy:
     def halo(self) -> int:
         """Rows each side a stripe needs to come out as in the full frame (smoothing, Laplacian, window)."""
         pre = gaussian_ksize(self.sigma) // 2 if self.sigma > 0 else 0
-        return pre + 1 + gaussian_ksize(self.window_sigma_px) // 2
+        return pre + 1 + self.window_ksize // 2
 
     def __call__(self, gray: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         if gray.ndim != 2:
@@ -320,6 +329,7 @@ class LaplacianEnergy:
         if self._buf is None or self._buf.shape != (rows, gray.shape[1]):
             self._buf = np.empty((rows, gray.shape[1]), np.float32)
             self._blur = np.empty_like(self._buf)
+            self._lap = np.empty((rows, gray.shape[1]), np.int16)
         if stripe == gray.shape[0]:  # one pass (a stripe of a sweep): straight into ``out``
             self._stripe(gray, self._buf, out)
             return out
@@ -336,12 +346,18 @@ class LaplacianEnergy:
         if src.dtype == np.uint8:
             # Exact in int16 (|Δ| ≤ 1020) and its square exact in float32: the same energy as a
             # float Laplacian, in half the time.
-            lap = cv2.Laplacian(src, cv2.CV_16S, ksize=1, borderType=cv2.BORDER_REPLICATE)
+            lap = cv2.Laplacian(
+                src,
+                cv2.CV_16S,
+                dst=self._lap[: src.shape[0]],
+                ksize=1,
+                borderType=cv2.BORDER_REPLICATE,
+            )
             cv2.multiply(lap, lap, dst=buf, dtype=cv2.CV_32F)
         else:
             cv2.Laplacian(src, cv2.CV_32F, dst=buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
             cv2.multiply(buf, buf, dst=buf)
-        k = gaussian_ksize(self.window_sigma_px)
+        k = self.window_ksize
         return cv2.GaussianBlur(
             buf, (k, k), self.window_sigma_px, dst=blur, borderType=cv2.BORDER_REFLECT
         )

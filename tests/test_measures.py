@@ -130,7 +130,7 @@ def _whole_frame_energy(gray, m: LaplacianEnergy) -> np.ndarray:
         g = cv2.getGaussianKernel(gaussian_ksize(m.sigma), m.sigma, cv2.CV_32F)
         src = cv2.sepFilter2D(gray, cv2.CV_32F, g, g, borderType=cv2.BORDER_REPLICATE)
     lap = cv2.Laplacian(src, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
-    k = gaussian_ksize(m.window_sigma_px)
+    k = m.window_ksize
     return cv2.GaussianBlur(lap * lap, (k, k), m.window_sigma_px, borderType=cv2.BORDER_REFLECT)
 
 
