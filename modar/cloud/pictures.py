@@ -123,15 +123,21 @@ def colorize_depth(
     valid = valid_depth(d)
     need_auto = vmin_mm is None or vmax_mm is None
     lo, hi = _resolve_range(d[valid] if need_auto else d[:0], vmin_mm, vmax_mm)
-    # One gather through a 257-entry table whose last entry is the "unknown" colour.
-    table = np.vstack([lut, np.array(invalid, dtype=np.uint8)[None, :]])
-    levels = np.zeros(d.shape, dtype=np.uint16)
+    levels = np.zeros(d.shape, dtype=np.uint8)
     if math.isfinite(lo) and math.isfinite(hi):
         with np.errstate(invalid="ignore"):
             for rows in stripes(d.shape[0]) if d.ndim == 2 else [slice(None)]:
-                levels[rows] = _levels(d[rows], lo, hi, dtype=np.uint16)
-    levels[~valid] = 256
-    return np.take(table, levels, axis=0), lo, hi
+                levels[rows] = _levels(d[rows], lo, hi)
+    # OpenCV's table lookup (6x NumPy's gather at 3 MP); the unknown pixels painted after.
+    flat = levels.reshape(-1, 1) if levels.ndim != 2 else levels
+    rgb = cv2.applyColorMap(flat, np.ascontiguousarray(lut, np.uint8).reshape(256, 1, 3))
+    rgb = rgb.reshape(*d.shape, 3)
+    unknown = (~valid).view(np.uint8).reshape(d.shape[0], -1)  # 0/1: a mask for OpenCV
+    if unknown.any():  # masked: zeroed, then given the colour (NumPy's masked assignment: 10x)
+        img = rgb.reshape(unknown.shape[0], unknown.shape[1], 3)
+        cv2.subtract(img, img, dst=img, mask=unknown)
+        cv2.add(img, (*(float(c) for c in invalid), 0.0), dst=img, mask=unknown)
+    return rgb, lo, hi
 
 
 def _resolve_range(
