@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from .stages import CoarseFill, FillConfig, Peak, fill_to_full, measured_only
-from .stripes import stripes
+from .stripes import each_stripe
 from .sweep import FocusState
 
 __all__ = ["DepthResult", "index_to_mm", "peak_mm", "depth_maps"]
@@ -28,10 +28,13 @@ def index_to_mm(
         x = x if valid is None else np.where(valid, x, np.float32(np.nan))
         mm[...] = _index_to_mm(x, dpt, planes_mm)
         return mm
-    for rows in stripes(x.shape[0]):
+
+    def convert(rows: slice) -> None:
         mm[rows] = _index_to_mm(x[rows], dpt, planes_mm)
         if valid is not None:  # masked after: NaN inputs would cost the conversion twice its time
             np.putmask(mm[rows], ~valid[rows], np.float32(np.nan))
+
+    each_stripe(convert, x.shape[0])
     return mm
 
 

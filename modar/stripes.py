@@ -9,9 +9,12 @@ one exactly (``tests/test_measures.py`` checks it bit for bit).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["STRIPE_ROWS", "stripes", "halo_stripes"]
+import cv2
+
+__all__ = ["STRIPE_ROWS", "stripes", "halo_stripes", "each_stripe", "stripe_workers"]
 
 #: Rows per stripe: 128 rows of a 2048-pixel float32 frame are 1 MB.
 STRIPE_ROWS = 128
@@ -31,3 +34,28 @@ def halo_stripes(
     for out in stripes(height, rows):
         a0, a1 = max(0, out.start - halo), min(height, out.stop + halo)
         yield out, slice(a0, a1), slice(out.start - a0, out.stop - a0)
+
+
+#: The most threads :func:`each_stripe` runs.
+MAX_STRIPE_WORKERS = 4
+
+
+def stripe_workers() -> int:
+    """Threads for :func:`each_stripe`: as many as OpenCV is allowed (``cv2.setNumThreads``; the
+    viewer's engine sets 1, so its passes stay on one core), at most :data:`MAX_STRIPE_WORKERS`."""
+    return max(1, min(cv2.getNumThreads(), MAX_STRIPE_WORKERS))
+
+
+def each_stripe(fn: Callable[[slice], None], height: int, rows: int = STRIPE_ROWS) -> None:
+    """``fn(r)`` for row stripes ``r`` covering ``height``, on :func:`stripe_workers` threads
+    (NumPy and OpenCV release the GIL in their loops). With n threads the stripes are ``rows / n``
+    tall, so that the temporaries in flight are those of one ``rows`` stripe, as on one thread.
+    ``fn`` must write only its own rows. The first error is raised once every stripe is done."""
+    n = stripe_workers()
+    if n == 1 or height <= rows:
+        for r in stripes(height, rows):
+            fn(r)
+        return
+    with ThreadPoolExecutor(n, thread_name_prefix="modar-stripe") as pool:
+        for future in [pool.submit(fn, r) for r in stripes(height, max(1, rows // n))]:
+            future.result()

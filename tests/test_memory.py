@@ -116,3 +116,27 @@ def test_release_free_memory_gives_freed_heap_pages_back():
     assert release_free_memory()
     assert rss() < before - 50 * 2**20
     del keep
+
+
+def test_each_stripe_covers_every_row_once_on_any_thread_count(monkeypatch):
+    import cv2
+
+    from modar.stripes import each_stripe
+
+    for threads in (1, 2, 3):
+        monkeypatch.setattr(cv2, "getNumThreads", lambda t=threads: t)
+        seen = np.zeros(1000, np.int32)
+
+        def mark(rows: slice) -> None:
+            seen[rows] += 1  # each call writes its own rows only
+            assert rows.stop - rows.start <= 128 // threads or threads == 1
+
+        each_stripe(mark, 1000, 128)
+        assert (seen == 1).all(), threads
+
+        def fail(rows: slice) -> None:
+            if rows.start >= 500:
+                raise ValueError(f"row {rows.start}")
+
+        with pytest.raises(ValueError, match="row"):
+            each_stripe(fail, 1000, 128)
