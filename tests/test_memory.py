@@ -127,7 +127,7 @@ def test_each_stripe_covers_every_row_once_on_any_thread_count(monkeypatch):
         monkeypatch.setattr(cv2, "getNumThreads", lambda t=threads: t)
         seen = np.zeros(1000, np.int32)
 
-        def mark(rows: slice) -> None:
+        def mark(rows: slice, seen=seen, threads=threads) -> None:
             seen[rows] += 1  # each call writes its own rows only
             assert rows.stop - rows.start <= 128 // threads or threads == 1
 
