@@ -174,8 +174,8 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
     ref) only averages the fluctuation, at the cost of mixing neighbouring depths. The result is
     resolved (``noise_adaptive=False``): measuring with it needs no noise estimate, and its config
     keys the frames' responses. The public suite's stone and backgammon with white noise of 1.4 /
-    2.7 gray levels added (RESULTS-noise.md), MAE in planes: widening the window 0.411 / 0.508 and
-    3.48 / 5.35, no adaptation 0.413 / 0.510 and 2.52 / 3.46, so 0.372 / 0.382 and 2.63 / 2.91
+    2.7 gray levels added (RESULTS-noise.md), MAE in planes: widening the window 0.410 / 0.507 and
+    3.46 / 5.32, no adaptation 0.413 / 0.511 and 2.53 / 3.48, so 0.372 / 0.382 and 2.64 / 2.92
     (SML 0.439 / 0.504 and 4.09 / 4.86). Our renderer's textured stacks, dense MAE at low /
     nominal / high noise: 0.169 / 0.254 / 0.510 widening the window, 0.163 / 0.188 / 0.240 so.
     """
