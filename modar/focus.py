@@ -297,8 +297,8 @@ class LaplacianEnergy:
         self.window_sigma_px = float(window_sigma_px)
         self.sigma = float(sigma)
         #: The window's kernel covers ±2.5 sigma (98.8 % of its weight on each axis; the
-        #: public suite's scores moved by < 1e-3 from ±3 sigma): 9 taps at 1.5 px, not 11 —
-        #: 15 % of the window's time.
+        #: public suite's scores moved by < 1e-3 from ±3 sigma, our renderer's bundled demo
+        #: 33.6 -> 34.7 mm): 9 taps at 1.5 px, not 11 — 15 % of the window's time.
         self.window_ksize = max(
             3, 2 * int(math.ceil(WINDOW_RADIUS_SIGMAS * self.window_sigma_px)) + 1
         )
