@@ -466,7 +466,7 @@ def test_without_a_camera_block_the_viewer_guesses_the_intrinsics_modar_depth_do
 
 def test_the_freed_heap_goes_back_once_the_viewer_rests(engine, monkeypatch):
     """Not after every pass (the next one would fault its pages in afresh) but when no change
-    came for TRIM_IDLE_S."""
+    came for TRIM_IDLE_S, or at once after a pass that swept."""
     import time
 
     import modar_viewer.engine as engine_module
@@ -477,6 +477,9 @@ def test_the_freed_heap_goes_back_once_the_viewer_rests(engine, monkeypatch):
     for t in (1.0, 2.0, 3.0):
         settle(engine, threshold=t)
     assert trims == []  # three passes, no rest yet
+    settle(engine, sigma_px=1.25)  # a new sweep: its temporaries go back at once
+    assert trims == [1.0]
+    trims.clear()
     monkeypatch.setattr(engine_module, "TRIM_IDLE_S", 0.0)
     settle(engine, threshold=4.0)
     deadline = time.monotonic() + TIMEOUT_S

@@ -83,8 +83,9 @@ __all__ = ["Engine", "Sink"]
 
 
 #: Seconds without a change after which the worker gives the freed heap back to the system
-#: (``malloc_trim``). Trimming after every pass made the next one fault its pages in afresh: a
-#: threshold change on the 3 MP pcb stack 146 -> 135 ms (median of 9) when it reuses them.
+#: (``malloc_trim``; after a pass that swept, at once). Trimming after every pass made the next
+#: one fault its pages in afresh: a threshold change on the 3 MP pcb stack 146 -> 135 ms (median
+#: of 9) when it reuses them.
 TRIM_IDLE_S = 1.0
 
 #: What the memo may hold (bytes of arrays): about two settings' results of a 3 MP stack.
@@ -368,14 +369,16 @@ class Engine:
                     fn()
                 else:
                     params, gen = payload
-                    self._pass(params, gen)
+                    swept = self._pass(params, gen)
                     self._finish(gen)
-                    # The pass's temporaries are freed: their pages go back to the system
-                    # once the viewer rests, so that it holds its caches and not the
-                    # high-water mark of every pass (while controls move, the next pass
-                    # reuses them: no page faults).
+                    # The pass's temporaries are freed: their pages go back to the system, so
+                    # that the viewer holds its caches and not the high-water mark of every
+                    # pass — at once after a sweep (the largest temporaries), else once the
+                    # controls rest (meanwhile the next pass reuses them: no page faults).
+                    if swept:
+                        release_free_memory()
                     with self._cond:
-                        self._trim_at = time.perf_counter() + TRIM_IDLE_S
+                        self._trim_at = None if swept else time.perf_counter() + TRIM_IDLE_S
             except _Stale:
                 continue
             except SweepCancelled:
@@ -517,9 +520,12 @@ class Engine:
         return r
 
     # ------------------------------------------------------------------ one pass
-    def _pass(self, p: Params, gen: int) -> None:
-        """Recompute what ``p`` invalidates, then publish it all at once (unless stale)."""
-        ViewPass(self, p, gen).run()
+    def _pass(self, p: Params, gen: int) -> bool:
+        """Recompute what ``p`` invalidates, then publish it all at once (unless stale); whether
+        the pass ran a sweep."""
+        view_pass = ViewPass(self, p, gen)
+        view_pass.run()
+        return "best_s" in view_pass.timings
 
     def _source_info(self, stack: FocalStack) -> SourceInfo:
         src = self._source
