@@ -164,6 +164,14 @@ DROPPED = [
     "3.48 / 5.35, worse than no adaptation (0.413 / 0.510, 2.52 / 3.46); the pre-smoothing 0.372 / 0.382, "
     "2.63 / 2.91. vdff-sim (noise 4.4, no ground truth) odd/even 0.410 -> 0.474: the 8 px window it "
     "had smoothed, which that score rewards.",
+    "Rejecting pixels whose focus curve has a second peak within the ±5 kept planes (a dip of b dB, "
+    "then a rise to within a dB of the winner: the bleed beside an edge is two-sided), then the same "
+    "fill; a/b 3/3, 6/3, 6/6, 10/3 dB: stone 0.383 -> 0.383–0.393 (7–27 % rejected), backgammon "
+    "2.480 -> 2.479–2.480 (0.1 %), pcb card 1.749 -> 1.78–1.84; only our renderer's demo gains "
+    "(34.7 -> 30.5–33.8 mm): dropped.",
+    "The barcode card's wrong pixels (the light bars, winners at frames 0–4 of 7) peak as sharply as "
+    "focused texture (3-point curvature of ln energy −2.1 per plane², median) and their winners "
+    "scatter over frames 0–3 along one bar: a lobe-width test does not separate them either.",
 ]
 
 
