@@ -171,7 +171,7 @@ DROPPED = [
     "(34.7 -> 30.5–33.8 mm): dropped.",
     "The barcode card's wrong pixels (the light bars, winners at frames 0–4 of 7) peak as sharply as "
     "focused texture (3-point curvature of ln energy −2.1 per plane², median) and their winners "
-    "scatter over frames 0–3 along one bar: a lobe-width test does not separate them either.",
+    "scatter over frames 0–3 along one bar: a test rejecting broad peaks would keep them (not run).",
 ]
 
 
