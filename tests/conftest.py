@@ -36,3 +36,21 @@ def rng():
 @pytest.fixture
 def textures(rng):
     return [(rng.random((24, 32)) * 255).astype(np.uint8) for _ in range(3)]
+
+
+@pytest.fixture
+def mm_conversions(monkeypatch):
+    """The shape of every map given to ``index_to_mm`` from now on (wherever the pipeline calls
+    it); the conversion itself runs as before."""
+    import modar.depthmap
+    import modar.pipeline
+
+    original, shapes = modar.depthmap.index_to_mm, []
+
+    def spy(index, distances_mm, **kw):
+        shapes.append(np.shape(index))
+        return original(index, distances_mm, **kw)
+
+    monkeypatch.setattr(modar.depthmap, "index_to_mm", spy)
+    monkeypatch.setattr(modar.pipeline, "index_to_mm", spy)
+    return shapes

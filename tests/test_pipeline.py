@@ -194,25 +194,8 @@ def test_memo_reruns_only_what_a_change_reaches_and_never_serves_a_stale_result(
     np.testing.assert_array_equal(again.depth_mm, first.depth_mm)
 
 
-def _spy_conversions(monkeypatch) -> list[tuple[int, ...]]:
-    """Record the shape of every map given to ``index_to_mm`` from now on (wherever it is called
-    from in the pipeline); the conversion itself runs as before."""
-    import modar.depthmap
-    import modar.pipeline
-
-    original, shapes = modar.depthmap.index_to_mm, []
-
-    def spy(index, distances_mm, **kw):
-        shapes.append(np.shape(index))
-        return original(index, distances_mm, **kw)
-
-    monkeypatch.setattr(modar.depthmap, "index_to_mm", spy)
-    monkeypatch.setattr(modar.pipeline, "index_to_mm", spy)
-    return shapes
-
-
 @pytest.mark.parametrize("preset", ["default", "thesis"])
-def test_a_threshold_change_converts_no_full_map_to_mm(monkeypatch, preset: str) -> None:
+def test_a_threshold_change_converts_no_full_map_to_mm(request, preset: str) -> None:
     """The peak's index → mm does not depend on the threshold: it is converted once per peak fit
     (the memo's), and a threshold change converts only the fill's coarse median — the same maps."""
     frames, distances = _stack(sharp_at=4, n=9, size=64)
@@ -223,7 +206,7 @@ def test_a_threshold_change_converts_no_full_map_to_mm(monkeypatch, preset: str)
         other = PRESETS[preset].replace(select__min_peak_db=float(np.median(first.peak_db)))
     else:
         other = PRESETS[preset].replace(select__min_response=float(np.median(state.best)))
-    shapes = _spy_conversions(monkeypatch)
+    shapes = request.getfixturevalue("mm_conversions")  # from now on
     r = refine(state, other, memo=memo)
     assert (
         64,

@@ -418,21 +418,15 @@ def test_marking_the_rejected_pixels_leaves_the_result_and_the_exports_alone(eng
     np.testing.assert_array_equal(plain.cloud_points_m, marked.cloud_points_m)
 
 
-def test_a_threshold_change_in_the_viewer_converts_no_full_map_to_mm(engine, monkeypatch):
+def test_a_threshold_change_in_the_viewer_converts_no_full_map_to_mm(engine, request):
     """The peak's distances are the memo's, once per peak fit: a threshold change converts only
     the fill's coarse median, and the maps shown are still index_to_mm of the fill and the peak."""
     import modar.depthmap
     import modar.pipeline
 
     settle(engine, threshold=0.5)
-    original, shapes = modar.depthmap.index_to_mm, []
-
-    def spy(index, distances_mm, **kw):
-        shapes.append(np.shape(index))
-        return original(index, distances_mm, **kw)
-
-    monkeypatch.setattr(modar.depthmap, "index_to_mm", spy)
-    monkeypatch.setattr(modar.pipeline, "index_to_mm", spy)
+    original = modar.depthmap.index_to_mm
+    shapes = request.getfixturevalue("mm_conversions")  # from now on
     settle(engine, threshold=1.0)
     r = engine.view.result
     assert 0 < r.measured_rate < 1 and shapes and (120, 160) not in shapes
