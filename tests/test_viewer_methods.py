@@ -229,8 +229,15 @@ def test_the_controls_map_onto_the_measures_own_fields():
         sigma_px=default.measure.sigma_px,
         window_sigma_px=2.0,
         registration=PRESETS["thesis"].measure.registration,
-        noise_adaptive=False,
-    )  # a set window is as given
+        noise_adaptive=default.measure.noise_adaptive,
+    )  # a set window is as given, and the frames' noise still sets the pre-smoothing
+    from modar.method import adapt_to_noise
+
+    noisy = adapt_to_noise(energy, 2.8).measure
+    assert (
+        noisy.window_sigma_px == 2.0
+        and noisy.sigma_px == adapt_to_noise(default, 2.8).measure.sigma_px > 0
+    )
     assert (energy.select.min_peak_db, energy.select.min_response) == (
         3.0,
         default.select.min_response,

@@ -190,9 +190,8 @@ def method_of(p: Params) -> Method:
     measure = dataclasses.replace(
         ref.measure, registration=base.measure.registration, **{ctl.sigma_field: float(p.sigma_px)}
     )
-    if getattr(measure, ctl.sigma_field) != getattr(ref.measure, ctl.sigma_field):
-        # A window the user set is taken as given, with no noise adaptation (no pre-smoothing).
-        measure = dataclasses.replace(measure, noise_adaptive=False)
+    # A window the user sets keeps the noise adaptation (it pre-smooths the frames and leaves the
+    # window as set), as ``modar depth --window-sigma`` does.
     # Both floors are in the measure's terms: the one the threshold does not set comes with it.
     floors = {
         "min_response": ref.select.min_response,
