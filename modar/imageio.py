@@ -150,6 +150,8 @@ def encode_image(path: str | os.PathLike, image: np.ndarray, *, jpeg_quality: in
         raise ValueError(f"{path}: images are written as uint8 or uint16, got {image.dtype}")
     if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
         raise ValueError(f"{path}: expected H×W or H×W×3, got shape {image.shape}")
+    if image.size == 0:
+        raise ValueError(f"{path}: an empty image ({image.shape}) has no pixels to write")
     if suffix == ".png" and (image.ndim == 2 or image.dtype == np.uint8):
         # Chosen for speed: MODAR's own encoder (modar.png: ISA-L's deflate after the "up"
         # filter), 3.5x OpenCV's zlib level 1 with run-length matching on the 3 MP composite.

@@ -468,6 +468,8 @@ def measured_only(values: np.ndarray, valid: np.ndarray, fill: float = np.nan) -
     """A float32 copy of ``values`` where measured, ``fill`` (NaN) elsewhere: a fill and OpenCV's
     masked copy (8x ``np.where`` on a 3 MP map with a scattered mask)."""
     out = np.full(np.shape(values), fill, np.float32)
+    if out.size == 0:
+        return out
     cv2.copyTo(np.asarray(values, np.float32), np.asarray(valid, bool).view(np.uint8), out)
     return out
 

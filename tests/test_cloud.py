@@ -561,3 +561,9 @@ def test_overwrite_is_atomic_and_clean(tmp_path):
 def test_public_api_is_listed():
     for name in cloud.__all__:
         assert hasattr(cloud, name)
+
+
+def test_an_empty_depth_map_colours_to_an_empty_picture():
+    for shape in ((0, 5), (0, 0)):
+        rgb, lo, hi = colorize_depth(np.zeros(shape, np.float32), vmin_mm=1.0, vmax_mm=2.0)
+        assert rgb.shape == (*shape, 3) and rgb.dtype == np.uint8 and (lo, hi) == (1.0, 2.0)

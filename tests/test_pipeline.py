@@ -652,6 +652,7 @@ def test_measured_only_is_np_where_for_any_layout() -> None:
     for v, m in ((values, valid), (values[::2, 1::3], valid[::2, 1::3]), (values.T, valid.T)):
         assert np.array_equal(measured_only(v, m), np.where(m, v, np.nan), equal_nan=True)
         assert np.array_equal(measured_only(v, m, 0.0), np.where(m, v, 0.0), equal_nan=True)
+    assert measured_only(values[:0], valid[:0]).shape == (0, 60)
 
 
 def test_a_registered_stack_decodes_each_frame_once(monkeypatch) -> None:

@@ -98,3 +98,8 @@ def test_matches_across_blocks_of_rows_survive_the_reused_buffer(deflater):
     image = np.tile(rng.integers(0, 256, (5, 40, 3), dtype=np.uint8), (60, 1, 1))
     data = encode_png(image, deflater)
     assert np.array_equal(_decoded(data), image) and len(data) < image.size // 10
+
+
+def test_an_empty_image_is_refused_with_its_file_name():
+    with pytest.raises(ValueError, match=r"depth\.png: an empty image"):
+        encode_image("out/depth.png", np.zeros((0, 5), np.uint16))

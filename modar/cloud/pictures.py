@@ -123,6 +123,8 @@ def colorize_depth(
     valid = valid_depth(d)
     need_auto = vmin_mm is None or vmax_mm is None
     lo, hi = _resolve_range(d[valid] if need_auto else d[:0], vmin_mm, vmax_mm)
+    if d.size == 0:
+        return np.zeros((*d.shape, 3), np.uint8), lo, hi
     levels = np.zeros(d.shape, dtype=np.uint8)
     if math.isfinite(lo) and math.isfinite(hi):
         with np.errstate(invalid="ignore"):
