@@ -18,11 +18,11 @@ import numpy as np
 
 try:  # ISA-L's deflate, zlib-compatible streams
     from isal import isal_zlib as _deflater
-
-    _LEVEL = 1
 except ImportError:  # pragma: no cover - a platform without the wheel
     _deflater = zlib
-    _LEVEL = 1
+
+#: The deflate level (ISA-L's 1 compresses better than its 0 at the same speed).
+_LEVEL = 1
 
 __all__ = ["encode_png", "DEFLATE"]
 
