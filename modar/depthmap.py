@@ -67,6 +67,8 @@ def depth_maps(
 
 
 def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.ndarray:
+    if dpt.size < 2:  # one plane: its distance wherever the index is known
+        return np.where(np.isfinite(x), planes_mm[0], np.float32(np.nan)).astype(np.float32)
     last = dpt.size - 2
     # The interval's first plane; NaN picks plane 0 (fmax ignores NaN), its result is NaN anyway.
     i0f = np.fmin(np.fmax(np.floor(x), np.float32(0)), np.float32(last))
@@ -81,6 +83,7 @@ def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.nd
         np.copyto(mm, np.float32(np.inf), where=out <= 0)  # beyond the far end: infinitely far
     on_plane = frac == 0  # a plane's own distance exactly, not through a float32 round trip
     np.copyto(mm, np.take(planes_mm, i0), where=on_plane)
+    np.copyto(mm, planes_mm[-1], where=x == np.float32(last + 1))  # the last plane (frac 1)
     known = np.isfinite(x)
     if not known.all():  # ±inf in: unknown out, as NaN is
         np.copyto(mm, np.float32(np.nan), where=~known)

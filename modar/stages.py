@@ -156,8 +156,9 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
             cv2.subtract(c0, cj, dst=drop)
             drop *= alive
             s[0] += drop
-            s[1] += np.multiply(drop, j, out=jd)
-            s[2] += np.multiply(drop, j * j, out=jd)
+            # In int32: drop · j² passes uint16 for j ≥ 13 (drops reach ~411 in the lobe).
+            s[1] += np.multiply(drop, j, out=jd, dtype=np.int32)
+            s[2] += np.multiply(drop, j * j, out=jd, dtype=np.int32)
         reach.append(count)
         t[0] -= s[0]
         t[1] -= s[1] if side > 0 else -s[1]  # x = side · j

@@ -237,6 +237,8 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     n = planes.shape[0]
     index = state.index[rows]
     r, w = index.shape
+    if max((n + 2 * k) * r, w) >= _REMAP_MAX:
+        return _window_by_take(planes[:, rows], index, k)
     padded = np.zeros(((n + 2 * k) * r, w), np.uint16)
     padded[k * r : (k + n) * r] = planes[:, rows].reshape(n * r, w)
     map_x = np.broadcast_to(np.arange(w, dtype=np.float32), (r, w)).copy()
@@ -249,6 +251,30 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
         if j:
             np.add(first, np.float32((j + k) * r), out=map_y)
             cv2.remap(padded, map_x, map_y, cv2.INTER_NEAREST, dst=out[k + j])
+    return out
+
+
+#: cv2.remap's limit on its source's rows and columns (SHRT_MAX).
+_REMAP_MAX = 32767
+
+
+def _window_by_take(planes: np.ndarray, index: np.ndarray, k: int) -> np.ndarray:
+    """:func:`neighbour_window`'s every-plane gather by a flat take (for images past
+    cv2.remap's size limit): offsets clipped into a zero plane on each side."""
+    n, (r, w) = planes.shape[0], index.shape
+    padded = np.zeros((n + 2, r, w), np.uint16)
+    padded[1 : n + 1] = planes
+    flat = padded.reshape(-1)
+    base = np.arange(r * w, dtype=np.intp).reshape(r, w)
+    at = np.empty((r, w), np.intp)
+    out = np.zeros((2 * k + 1, r, w), np.uint16)
+    for j in range(-k, k + 1):
+        if j:
+            np.add(index, np.intp(j + 1), out=at)
+            np.clip(at, 0, n + 1, out=at)
+            at *= r * w
+            at += base
+            np.take(flat, at, out=out[k + j], mode="clip")
     return out
 
 

@@ -176,6 +176,15 @@ def test_index_to_mm_hits_the_planes_and_is_linear_in_diopters() -> None:
     np.testing.assert_allclose(1000.0 / mid, 0.5 * (5.0 + 4.0), rtol=1e-6)
 
 
+def test_index_to_mm_gives_every_plane_its_own_distance_and_takes_one_plane() -> None:
+    """Each plane exactly, the last too (its interval's fraction is 1, not 0), across a span where
+    float32 diopters would miss it by 5 %; a stack of one plane has that distance everywhere."""
+    distances = np.array([100.0, 1e9])
+    assert index_to_mm(np.array([0.0, 1.0]), distances).tolist() == [100.0, 1e9]
+    one = index_to_mm(np.array([[0.0, np.nan]]), np.array([420.0]))
+    assert one[0, 0] == 420.0 and np.isnan(one[0, 1])
+
+
 def test_memo_reruns_only_what_a_change_reaches_and_never_serves_a_stale_result() -> None:
     frames, distances = _stack(sharp_at=4, n=9)
     state = sweep(frames, distances, "default")
@@ -566,6 +575,40 @@ def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
             st = acc.state(copy=False)
             assert list(st.extras) == [tracker.name]
             np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)
+
+
+def test_the_every_plane_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch) -> None:
+    """Frames wider (or stripes taller) than cv2.remap takes gather by a flat take instead: the
+    same window (the limit lowered here, so that small frames cross it)."""
+    import importlib
+
+    sweep_module = importlib.import_module("modar.sweep")  # (modar.sweep is also a function)
+    rng = np.random.default_rng(8)
+    n, k = 9, 4
+    values = rng.random((n, 40, 9)).astype(np.float32) + 0.01
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(k, n_frames=n)])
+    for i in range(n):
+        acc.add(values[i], None, 100.0 + i)
+    st = acc.state(copy=False)
+    remapped = neighbour_window(st, k, slice(0, 40))
+    monkeypatch.setattr(sweep_module, "_REMAP_MAX", 8)
+    np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 40)), remapped)
+
+
+def test_the_lobe_fit_finds_broad_peaks_with_the_widest_window() -> None:
+    """half_width_planes up to 16: the lobe's integer sums stay exact (drop · j² passes uint16 at
+    j ≥ 13), so a broad Gaussian focus curve's peak comes back to a few hundredths of a plane."""
+    from modar.stages import PeakConfig, fit_peak
+
+    n, true = 60, np.array([[20.3, 31.75, 40.5]], np.float32)
+    planes = np.arange(n, dtype=np.float32)[:, None, None]
+    values = (1e4 * np.exp(-0.5 * ((planes - true) / 9.0) ** 2)).astype(np.float32)
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(16)])
+    for i in range(n):
+        acc.add(values[i], None, 100.0 + i)
+    st = acc.state(copy=False)
+    peak = fit_peak(st, PeakConfig(half_width_planes=16))
+    np.testing.assert_allclose(peak.index, true, atol=0.05)
 
 
 def test_a_one_shot_refine_gives_the_same_map_and_spends_the_state(slanted) -> None:
