@@ -67,9 +67,12 @@ def test_the_project_writer_uses_it_and_the_reader_reads_it(tmp_path):
 
 
 def test_a_smooth_image_compresses_and_isal_is_there():
-    """The installed package deflates with ISA-L (a dependency); the up filter makes a smooth
-    gradient nearly free."""
-    assert DEFLATE == "isal"
+    """The installed package deflates with ISA-L (a dependency where it has wheels, as
+    pyproject.toml's marker says); the up filter makes a smooth gradient nearly free."""
+    import platform
+
+    if platform.machine() in ("x86_64", "AMD64", "aarch64", "arm64"):
+        assert DEFLATE == "isal"
     ramp = np.tile(np.arange(256, dtype=np.uint8), (256, 1))
     assert len(encode_png(ramp)) < ramp.size // 20
 
