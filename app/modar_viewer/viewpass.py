@@ -24,7 +24,7 @@ import numpy as np
 from modar.focus import noise_sigma, to_gray
 from modar.method import Method, adapt_to_noise, get_method, make_measure
 from modar.pipeline import DepthResult, accumulator, measure_frame, refine, sweep
-from modar.stages import fit_peak
+from modar.stages import fit_peak, measured_only
 from modar.sweep import FocusAccumulator, FocusState
 
 from . import compute
@@ -390,7 +390,7 @@ class ViewPass:
         if config.output == "dense":
             return result
         peak = self.memo.run(fit_peak, state, config.method.peak)  # refine's own, from the memo
-        index = np.where(result.valid, peak.index, np.float32(np.nan)).astype(np.float32)
+        index = measured_only(peak.index, result.valid)
         return dataclasses.replace(result, depth_mm=result.sparse_mm, index=index)
 
     def pictures(
