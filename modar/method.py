@@ -9,6 +9,7 @@ gray-level floor), ``default`` (the method chosen on the public development suit
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -147,6 +148,9 @@ def laplacian_noise_gain(sigma_px: float) -> float:
     return float((lap * lap).sum())
 
 
+@functools.lru_cache(
+    maxsize=256
+)  # keyed by the noise (the reference is a constant): the viewer asks every pass
 def _presmoothing_for(noise_gray: float) -> float:
     """The pre-smoothing (px) whose noise gain is ``(NOISE_REF_GRAY / noise)²`` of the unsmoothed
     Laplacian's (bisection; 0 at or below the reference)."""
@@ -185,7 +189,7 @@ def adapt_to_noise(method: str | Method, noise_gray: float) -> Method:
         return m
     if not np.isfinite(noise_gray) or noise_gray < 0:
         raise ValueError(f"noise_gray must be a finite number ≥ 0, got {noise_gray!r}")
-    sigma = max(mc.sigma_px, round(_presmoothing_for(noise_gray), 2))
+    sigma = max(mc.sigma_px, round(_presmoothing_for(float(noise_gray)), 2))
     return m.replace(measure__sigma_px=sigma, measure__noise_adaptive=False)
 
 
