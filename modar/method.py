@@ -148,9 +148,8 @@ def laplacian_noise_gain(sigma_px: float) -> float:
     return float((lap * lap).sum())
 
 
-@functools.lru_cache(
-    maxsize=256
-)  # keyed by the noise (the reference is a constant): the viewer asks every pass
+# Keyed by the noise alone (the reference is a constant): the viewer asks on every pass.
+@functools.lru_cache(maxsize=256)
 def _presmoothing_for(noise_gray: float) -> float:
     """The pre-smoothing (px) whose noise gain is ``(NOISE_REF_GRAY / noise)²`` of the unsmoothed
     Laplacian's (bisection; 0 at or below the reference)."""

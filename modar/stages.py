@@ -212,7 +212,7 @@ def fit_peak(state: FocusState, config: PeakConfig) -> Peak:
             else:
                 index[rows] += _log_parabola(codes, state.best[rows])
 
-        each_stripe(fit, state.shape[0], FIT_ROWS)  # 3 MP, 7 planes: 143 -> 89 ms on 2 threads
+        each_stripe(fit, state.shape[0], FIT_ROWS)  # 3 MP, 7 planes, 2 threads: 153 -> 130 ms
         np.clip(index, -0.5, state.n_frames - 0.5, out=index)
     return Peak(index, _peak_db(state))
 
