@@ -64,17 +64,36 @@ def _traced_peak(run) -> int:
         tracemalloc.stop()
 
 
-@pytest.mark.parametrize(
-    "method, per_pixel", [("default", 56), ("thesis", 32)]
-)  # measured 46 and 23 B/px (main before issue 13: 80 and 67)
-def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
-    stacks, method, per_pixel
-):
+@pytest.fixture
+def one_stripe_worker():
+    """Stripes on the calling thread (:func:`modar.stripes.stripe_workers` follows OpenCV's thread
+    count). With two stripe threads the peak depends on how their temporaries happen to overlap:
+    the same run varied by up to 0.6 MB at 512×384 (one frame of the flatness margin), so the
+    plane-count comparison runs on one; the threaded peak is checked against the budget below."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
+def _peaks(stacks, method) -> dict[tuple[int, int, int], int]:
     peaks = {}
     for w, h in SIZES:
         for n in PLANES:
             stack = load_stack(stacks[(w, h, n)])  # read before tracing: the run is what counts
             peaks[(w, h, n)] = _traced_peak(lambda st=stack: depth_from_stack(st, method))
+    return peaks
+
+
+@pytest.mark.parametrize(
+    "method, per_pixel", [("default", 56), ("thesis", 32)]
+)  # measured 49 and 19 B/px (main before issue 13: 80 and 67)
+def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
+    stacks, one_stripe_worker, method, per_pixel
+):
+    peaks = _peaks(stacks, method)
     (w0, h0), (w1, h1) = SIZES
     for n in PLANES:
         slope = (peaks[(w1, h1, n)] - peaks[(w0, h0, n)]) / (w1 * h1 - w0 * h0)
@@ -85,6 +104,21 @@ def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
         # Flat beyond 3k planes, and the short sweep's store (every plane) never the larger.
         assert peaks[(w, h, 36)] <= peaks[(w, h, 18)] + frame, (w, peaks)
         assert peaks[(w, h, 6)] <= peaks[(w, h, 18)] + frame, (w, peaks)
+
+
+@pytest.mark.parametrize("method", ["default", "thesis"])
+def test_the_stripe_threads_stay_in_the_budget(stacks, method):
+    """Two stripe threads hold two half-height stripes' temporaries: the peak at 512×384 stays
+    under 64 B/px whatever their timing (measured 45–55 B/px default, 20–23 thesis)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        peaks = _peaks(stacks, method)
+    finally:
+        cv2.setNumThreads(before)
+    w, h = SIZES[-1]
+    for n in PLANES:
+        assert peaks[(w, h, n)] < 64 * w * h, (n, peaks[(w, h, n)] / (w * h))
 
 
 def test_the_cli_run_stays_under_64_bytes_a_pixel(stacks, tmp_path):
