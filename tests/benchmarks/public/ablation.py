@@ -172,6 +172,11 @@ DROPPED = [
     "The barcode card's wrong pixels (the light bars, winners at frames 0–4 of 7) peak as sharply as "
     "focused texture (3-point curvature of ln energy −2.1 per plane², median) and their winners "
     "scatter over frames 0–3 along one bar: a test rejecting broad peaks would keep them (not run).",
+    "The energy window's kernel cut at ±2 sigma (7 taps at 1.5 px, for 1456×1088 streaming "
+    "8.48 -> 8.05 ms a frame): stone 0.383 -> 0.385 (0.90 × SML's 0.429, the bar), odd/even worse "
+    "on every set (stone 0.799 -> 0.809, backgammon 0.511 -> 0.531, dino 0.359 -> 0.373), against "
+    "backgammon 2.480 -> 2.415, pcb card 1.749 -> 1.739, stone-shipped 0.442 -> 0.437: a narrower "
+    "window by another name; ±2.5 sigma kept.",
 ]
 
 
