@@ -136,7 +136,7 @@ def refine(
     memo = Memo() if memo is None else memo
     peak = memo.run(fit_peak, state, m.peak)  # 4. peak and threshold
     if release:
-        _release(state, "neighbours", "planes")
+        _release(state, "window", "planes")
     if after_peak is not None:
         after_peak(state)
     valid = memo.run(select, state, peak, m.select)

@@ -47,11 +47,10 @@ class FocusState:
     index : uint8 or uint16 H×W, the frame index of the strongest response.
     composite : H×W(×3) or None, the winning frame's pixels.
     distances_mm : focus distance of each plane, increasing.
-    extras : what the trackers kept, by name (``"neighbours"``: uint16 2K×H×W log codes of the
-        responses of planes index−K … index−1, index+1 … index+K, 0 where there is no such
-        plane — :func:`decode_log`;
-        or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane — read either
-        through :func:`neighbour_window`; ``"sum"``: float32 H×W).
+    extras : what the trackers kept, by name (``"window"``: uint16 (2K+1)×H×W log codes —
+        :func:`decode_log` — of the responses of planes index−K … index+K, plane p in slot
+        p mod 2K+1; or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane —
+        read either through :func:`neighbour_window`; ``"sum"``: float32 H×W).
     key : hashable; equal keys mean equal states (the sweep's identity and its measure).
     """
 
@@ -127,16 +126,19 @@ class Neighbours:
 
     * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint16,
       one encode per frame and nothing else; the state holds them as ``extras["planes"]``.
-    * otherwise the window of the winner: 2k planes (index−k … index−1, index+1 … index+k) and a
-      ring of the last ``k`` frames' codes (slot ``n mod k``), 3k planes whatever the sweep's
-      length; the state holds the window as ``extras["neighbours"]``. A new winner takes the ring
-      as its planes before; its planes after are all in the ring ``k`` frames later, and are
-      copied then, for the pixels whose winner is still frame ``n − k`` (one mask a frame). The
-      winners of the last ``k`` frames get theirs, and zeros past the sweep's end, in
-      :meth:`result`.
+    * otherwise a circular window of ``m = 2k + 1`` slots: frame ``f``'s codes go to slot
+      ``f mod m`` of the pixels still *live* — whose winner is at most ``k`` frames back, so that
+      ``f`` lies in its window — with one masked copy a frame. A winner that stays the winner
+      stops being written ``k`` frames later, its slots holding exactly planes index−k …
+      index+k. A new winner's planes before are there if the pixel was live at the frame
+      before; a pixel that wins again after more than ``k`` frames takes them from a ring of
+      every pixel's last ``k`` frames (skipped in stripes where none did). The state holds the
+      slots as ``extras["window"]``, near to far (a far-to-near sweep's slots are reordered).
 
-    Either way the memory is ``2·min(n, 3k)`` bytes a pixel, whatever the number of frames; the
-    temporaries are a stripe (:mod:`modar.stripes`).
+    The memory is ``2·min(n, 3k + 1)`` bytes a pixel (and one for the live mask), whatever the
+    number of frames; the temporaries are a stripe (:mod:`modar.stripes`). The circular window
+    replaced a window of 2k planes filled by 2k masked copies a frame: 1456×1088 streaming
+    8.4 -> 7.6 ms a frame (tests/benchmarks/RESULTS-stream.md).
     """
 
     def __init__(self, k: int, n_frames: int | None = None) -> None:
@@ -151,7 +153,7 @@ class Neighbours:
         self.k = int(k)
         self.n_frames = None if n_frames is None else int(n_frames)
         self.every_plane = self.n_frames is not None and self.n_frames <= 3 * self.k
-        self.name = "planes" if self.every_plane else "neighbours"
+        self.name = "planes" if self.every_plane else "window"
         self._planes: np.ndarray | None = None
 
     def start(self, shape: tuple[int, int]) -> None:
@@ -160,10 +162,10 @@ class Neighbours:
         if self.every_plane:
             self._planes = np.zeros((self.n_frames, *shape), np.uint16)
             return
-        # Planes index−k … index−1, index+1 … index+k in one array (no stacking copy at the end).
-        self._planes = np.zeros((2 * self.k, *shape), np.uint16)
-        self._ring = np.zeros((self.k, *shape), np.uint16)  # frame m's codes in slot m mod k
-        self._mask = np.empty((rows, shape[1]), np.uint8)
+        self._planes = np.zeros((2 * self.k + 1, *shape), np.uint16)  # frame f in slot f mod m
+        self._ring = np.zeros((self.k, *shape), np.uint16)  # every pixel's frame f in slot f mod k
+        self._live = np.zeros(shape, np.uint8)  # 255: the last frame went to the pixel's slots
+        self._gap = np.empty((rows, shape[1]), np.uint8)
 
     def update(
         self, rows: slice, response: np.ndarray, n: int, won: np.ndarray, index: np.ndarray
@@ -174,107 +176,88 @@ class Neighbours:
                 raise ValueError(f"neighbours: frame {n} of a sweep of {self.n_frames} frames")
             encode_log(response, out=self._planes[n][rows], scratch=self._scratch[:r])
             return
-        k, planes, ring = self.k, self._planes, self._ring
-        for j in range(1, k + 1):  # a new winner's planes before: frames n−1 … n−k
-            cv2.copyTo(ring[(n - j) % k][rows], won, planes[k - j][rows])
-        # Frame n−k's slot is free now: it takes this frame's codes.
-        encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
-        if n >= k:  # frame n−k's winners kept it through frame n: their planes after, at once
-            mask = self._mask[:r]
-            cv2.compare(index, n - k, cv2.CMP_EQ, dst=mask)
-            for j in range(1, k + 1):
-                cv2.copyTo(ring[(n - k + j) % k][rows], mask, planes[k - 1 + j][rows])
+        k, slots, ring, live = self.k, self._planes, self._ring, self._live[rows]
+        m = slots.shape[0]
+        if n > k + 1:  # before, every pixel was live (any winner within k frames)
+            # Winners whose slots missed frame n − 1: frames n − k … n − 1 from the ring (its
+            # slot n mod k still holds frame n − k).
+            gap = cv2.subtract(won, live, dst=self._gap[:r])
+            if cv2.countNonZero(gap):
+                for j in range(1, k + 1):
+                    cv2.copyTo(ring[(n - j) % k][rows], gap, slots[(n - j) % m][rows])
+        codes = encode_log(response, out=ring[n % k][rows], scratch=self._scratch[:r])
+        cv2.compare(index, n - k, cv2.CMP_GE, dst=live)  # frame n within the winner's window
+        cv2.copyTo(codes, live, slots[n % m][rows])
 
     def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
-        """Every plane's codes (n×H×W, near to far), or the window: uint16 2k×H×W codes of planes
-        index−k … index−1, index+1 … index+k (0: no such plane; the winner's own response is the
-        state's ``best``). ``copy=False`` hands over the tracker's own array (the sweep is over)
-        and frees the ring."""
+        """Every plane's codes (n×H×W, near to far), or the circular window: uint16 m×H×W, plane
+        p's codes in slot p mod m for the planes index−k … index+k (other slots: stale; read
+        through :func:`neighbour_window`). ``copy=False`` hands over the tracker's own array (the
+        sweep is over) and frees the ring."""
         assert self._planes is not None
-        out = self._planes.copy() if copy else self._planes
-        if not self.every_plane:
-            self._last_winners(out, n_frames, index)
-            if not copy:
-                del self._ring
-        return out[::-1] if flip else out
-
-    def _last_winners(self, out: np.ndarray, n_frames: int, index: np.ndarray) -> None:
-        """The planes after of the pixels won by the last ``k`` frames: those in the ring, and
-        zeros past the sweep's end (where an earlier winner's planes may still lie)."""
-        k, ring = self.k, self._ring
-        zeros = np.zeros_like(ring[0][: min(STRIPE_ROWS, out.shape[1])])
-        mask = np.empty_like(self._mask)
-        for rows in stripes(out.shape[1]):
-            r = rows.stop - rows.start
-            m = mask[:r]
-            for i in range(max(0, n_frames - k), n_frames):
-                cv2.compare(index[rows], i, cv2.CMP_EQ, dst=m)
-                for j in range(1, k + 1):
-                    src = ring[(i + j) % k][rows] if i + j < n_frames else zeros[:r]
-                    cv2.copyTo(src, m, out[k - 1 + j][rows])
+        if self.every_plane:
+            out = self._planes.copy() if copy else self._planes
+            return out[::-1] if flip else out
+        m = self._planes.shape[0]
+        # Near to far, plane p is sweep frame n − 1 − p: slot s takes slot (n − 1 − s) mod m.
+        order = [(n_frames - 1 - s) % m for s in range(m)] if flip else list(range(m))
+        if copy:
+            return self._planes[order]
+        del self._ring, self._live
+        out = self._planes
+        for s, t in enumerate(order):  # a reflection: pairs of slots swap
+            if s < t:
+                held = out[s].copy()
+                out[s] = out[t]
+                out[t] = held
+        return out
 
 
 def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     """uint16 (2k+1)×rows×W log codes of planes index−k … index+k over ``rows`` of a state (0: no
     such plane or the winner itself), from either store of :class:`Neighbours`; ``None`` when the
     sweep kept no neighbours, or fewer than ``k`` on each side."""
-    window = state.extras.get("neighbours")
-    if window is not None:
-        half = window.shape[0] // 2
-        if half < k:
-            return None
-        stripe = window[:, rows]
-        out = np.zeros((2 * k + 1, *stripe.shape[1:]), np.uint16)  # the winner's slot stays 0
-        out[:k] = stripe[half - k : half]
-        out[k + 1 :] = stripe[half : half + k]
-        return out
-    planes = state.extras.get("planes")
-    if planes is None:
+    window = state.extras.get("window")
+    store = window if window is not None else state.extras.get("planes")
+    if store is None or (window is not None and window.shape[0] < 2 * k + 1):
         return None
-    # One gather per offset from the stripe's planes between k zero planes on each side (0 = no
-    # such plane), stacked as one tall image: every offset lands in it, so a nearest-neighbour
-    # remap at whole-pixel rows (exact) needs no clip or mask, and is 1.5x NumPy's flat take.
-    n = planes.shape[0]
-    index = state.index[rows]
-    r, w = index.shape
-    if max((n + 2 * k) * r, w) >= _REMAP_MAX:
-        return _window_by_take(planes[:, rows], index, k)
-    padded = np.zeros(((n + 2 * k) * r, w), np.uint16)
-    padded[k * r : (k + n) * r] = planes[:, rows].reshape(n * r, w)
-    map_x = np.broadcast_to(np.arange(w, dtype=np.float32), (r, w)).copy()
-    first = index.astype(np.float32)  # the row of plane index − k in the tall image
-    first *= r
-    first += np.arange(r, dtype=np.float32)[:, None]
-    map_y = np.empty((r, w), np.float32)
-    out = np.zeros((2 * k + 1, r, w), np.uint16)
-    for j in range(-k, k + 1):
-        if j:
-            np.add(first, np.float32((j + k) * r), out=map_y)
-            cv2.remap(padded, map_x, map_y, cv2.INTER_NEAREST, dst=out[k + j])
-    return out
+    # slot[j + k, i]: where plane i + j of a pixel won by plane i is (the zero plane past the
+    # store where there is no such plane): slot (i + j) mod m of the circular window, or
+    # plane i + j itself.
+    n, m = state.n_frames, store.shape[0]
+    planes = np.arange(n)[None, :] + np.arange(-k, k + 1)[:, None]
+    slot = np.where((planes >= 0) & (planes < n), planes % m, m)
+    return _gather(store[:, rows], state.index[rows], k, slot)
 
 
 #: cv2.remap's limit on its source's rows and columns (SHRT_MAX).
 _REMAP_MAX = 32767
 
 
-def _window_by_take(planes: np.ndarray, index: np.ndarray, k: int) -> np.ndarray:
-    """:func:`neighbour_window`'s every-plane gather by a flat take (for images past
-    cv2.remap's size limit): offsets clipped into a zero plane on each side."""
+def _gather(planes: np.ndarray, index: np.ndarray, k: int, slot: np.ndarray) -> np.ndarray:
+    """``out[k + j] = planes[slot[k + j, index]]`` per pixel of a stripe (j = −k … k, j ≠ 0;
+    slot ``len(planes)`` reads 0; the winner's own row stays 0). One gather per offset from the
+    stripe's planes and a zero plane stacked as one tall image: a nearest-neighbour remap at
+    whole-pixel rows (exact), 1.5× NumPy's flat take, which serves images past remap's limit."""
     n, (r, w) = planes.shape[0], index.shape
-    padded = np.zeros((n + 2, r, w), np.uint16)
-    padded[1 : n + 1] = planes
-    flat = padded.reshape(-1)
-    base = np.arange(r * w, dtype=np.intp).reshape(r, w)
-    at = np.empty((r, w), np.intp)
     out = np.zeros((2 * k + 1, r, w), np.uint16)
+    tall = np.zeros(((n + 1) * r, w), np.uint16)
+    tall[: n * r] = planes.reshape(n * r, w)
+    if max((n + 1) * r, w) >= _REMAP_MAX:
+        flat, base = tall.reshape(-1), np.arange(r * w, dtype=np.intp).reshape(r, w)
+        for j in range(-k, k + 1):
+            if j:
+                at = slot[j + k].astype(np.intp).take(index) * (r * w) + base
+                np.take(flat, at, out=out[k + j])
+        return out
+    map_x = np.broadcast_to(np.arange(w, dtype=np.float32), (r, w)).copy()
+    ramp = np.arange(r, dtype=np.float32)[:, None]
+    map_y = np.empty((r, w), np.float32)
     for j in range(-k, k + 1):
         if j:
-            np.add(index, np.intp(j + 1), out=at)
-            np.clip(at, 0, n + 1, out=at)
-            at *= r * w
-            at += base
-            np.take(flat, at, out=out[k + j], mode="clip")
+            first_row = slot[j + k].astype(np.float32) * np.float32(r)
+            np.add(first_row.take(index), ramp, out=map_y)
+            cv2.remap(tall, map_x, map_y, cv2.INTER_NEAREST, dst=out[k + j])
     return out
 
 

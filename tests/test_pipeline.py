@@ -77,7 +77,7 @@ def test_neighbours_are_the_winners_planes_both_ways(n_frames) -> None:
     values = rng.random((9, 6)).astype(np.float32)
     for order in (range(9), range(8, -1, -1)):
         tracker = Neighbours(3, n_frames)
-        assert tracker.name == ("neighbours" if n_frames is None else "planes")
+        assert tracker.name == ("window" if n_frames is None else "planes")
         acc = FocusAccumulator(keep_composite=False, trackers=[tracker, CurveSum()])
         for i in order:
             acc.add(_curves(values)[i], None, 100.0 + i)
@@ -111,14 +111,15 @@ def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
         key="gauss",
     )
     k = 1 if model == "gauss3" else 5
-    nb = np.zeros((2 * k, 1, peaks.size), np.uint16)  # planes index−k … index−1, index+1 … index+k
+    m = 2 * k + 1
+    nb = np.zeros((m, 1, peaks.size), np.uint16)  # plane p in slot p mod m, index−k … index+k
     for x in range(peaks.size):
         w = int(values[:, x].argmax())
         for j in range(-k, k + 1):
-            if j and 0 <= w + j < planes.size:
-                slot = j + k if j < 0 else j + k - 1
-                nb[slot, 0, x] = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
-    st.extras["neighbours"] = nb
+            if 0 <= w + j < planes.size:
+                code = encode_log(np.array([[values[w + j, x]]], np.float32))[0, 0]
+                nb[(w + j) % m, 0, x] = code
+    st.extras["window"] = nb
     peak = fit_peak(st, PeakConfig(model))
     # The samples are kept as logs in steps of 1/256: a few thousandths of a plane.
     np.testing.assert_allclose(peak.index[0], peaks, atol=5e-3)
@@ -357,7 +358,7 @@ def test_a_state_taken_without_a_copy_ends_the_sweep() -> None:
     copied = acc.state()
     taken = acc.state(copy=False)
     assert np.array_equal(copied.index, taken.index) and np.array_equal(
-        copied.extras["neighbours"], taken.extras["neighbours"]
+        copied.extras["window"], taken.extras["window"]
     )
     with pytest.raises(ValueError, match="taken without a copy"):
         acc.add(np.zeros((4, 4), np.float32), None, 110.0)
@@ -554,11 +555,13 @@ def test_the_adapted_energy_of_noise_stays_at_the_reference_level() -> None:
     assert float(loud[inner].mean()) == pytest.approx(float(ref[inner].mean()), rel=0.1)
 
 
-def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
-    """Frames taller than a stripe, winners that move, both sweep directions: the ring store and
-    every plane read the codes of planes index−k … index+k, as computed here by brute force."""
+@pytest.mark.parametrize("n", [14, 40])
+def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep(n) -> None:
+    """Frames taller than a stripe, winners that move (and come back after more than k frames),
+    both sweep directions: the circular window and every plane (up to 3k planes) read the codes
+    of planes index−k … index+k, as computed here by brute force."""
     rng = np.random.default_rng(4)
-    n, k = 14, 5
+    k = 5
     values = rng.random((n, 300, 7)).astype(np.float32) + 0.01
     win = values.argmax(0)
     expect = np.zeros((2 * k + 1, 300, 7), np.uint16)
@@ -577,16 +580,17 @@ def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep() -> None:
             np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)
 
 
-def test_the_every_plane_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch) -> None:
+@pytest.mark.parametrize("n_frames", [9, None])
+def test_the_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch, n_frames) -> None:
     """Frames wider (or stripes taller) than cv2.remap takes gather by a flat take instead: the
-    same window (the limit lowered here, so that small frames cross it)."""
+    same window from either store (the limit lowered here, so that small frames cross it)."""
     import importlib
 
     sweep_module = importlib.import_module("modar.sweep")  # (modar.sweep is also a function)
     rng = np.random.default_rng(8)
     n, k = 9, 4
     values = rng.random((n, 40, 9)).astype(np.float32) + 0.01
-    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(k, n_frames=n)])
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(k, n_frames=n_frames)])
     for i in range(n):
         acc.add(values[i], None, 100.0 + i)
     st = acc.state(copy=False)
@@ -657,9 +661,9 @@ def test_the_fill_grid_is_coarser_for_big_frames_so_its_cost_stays_bounded():
 
 @pytest.mark.parametrize("n", [3, 5, 6, 11])
 def test_the_ring_store_is_right_when_taken_mid_sweep_and_after(n) -> None:
-    """The ring store copies a winner's planes after k frames late: a state taken with a copy
-    before the sweep ends (the winners of the last k frames completed in the copy only), the
-    sweep going on, and sweeps no longer than k all read the brute-force window."""
+    """The circular window: a state taken with a copy before the sweep ends (the slots of the
+    last frames' winners not yet complete), the sweep going on, and sweeps no longer than k all
+    read the brute-force window."""
     rng = np.random.default_rng(n)
     k, total = 5, n + 4
     values = rng.random((total, 40, 9)).astype(np.float32) + 0.01

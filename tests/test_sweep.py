@@ -182,10 +182,7 @@ def test_responses_folded_in_by_hand_give_the_same_result(rng, preset):
     assert np.array_equal(direct.extras["sum"], cached.extras["sum"])
     k = m.peak.neighbours
     if k:
-        assert set(direct.extras) == {"planes", "sum"} and set(cached.extras) == {
-            "neighbours",
-            "sum",
-        }
+        assert set(direct.extras) == {"planes", "sum"} and set(cached.extras) == {"window", "sum"}
         rows = slice(0, direct.shape[0])
         assert np.array_equal(neighbour_window(direct, k, rows), neighbour_window(cached, k, rows))
     np.testing.assert_array_equal(refine(direct, m).depth_mm, refine(cached, m).depth_mm)

@@ -6,7 +6,9 @@ The real-time part of depth from focus — each frame's focus measure folded int
 and the trackers its preset needs — timed per frame with OpenCV on ONE thread (the issues'
 targets are per core: ≤ 3 ms per 728×544 frame, ≤ 8 ms per 1456×1088 frame, the IMX296's
 full size at 60 fps). Frames are synthesised in memory (``bench_pipeline.synth_frames``: a
-texture blurred by varying amounts), 30 a sweep, so no decoding is timed. ``default`` is the
+texture blurred by varying amounts), 30 a sweep, so no decoding is timed; the *RGB + noise* rows
+add white noise (:data:`NOISE_GRAY`), as a camera's frames have: the default then pre-smooths
+them, and the winners of flat pixels jump about the sweep as they do on real stacks. ``default`` is the
 preset as ``modar depth`` runs it; ``default + sum`` adds the focus curve's sum the viewer keeps
 for its dB threshold.
 
@@ -57,6 +59,19 @@ def base_package(rev: str, into: Path) -> str:
     return "modar_base"
 
 
+#: Gray levels of white noise in the noisy rows: a camera's frames (the pcb stack reads 1.4 at
+#: 1024×768), above the 0.6 the default's measure adapts to (``modar.method.adapt_to_noise``:
+#: its frames are pre-smoothed), and enough to move flat pixels' winners about the sweep.
+NOISE_GRAY = 2.0
+
+
+def noisy(frames: list[np.ndarray]) -> list[np.ndarray]:
+    rng = np.random.default_rng(7)
+    return [
+        np.clip(f + rng.normal(0.0, NOISE_GRAY, f.shape), 0, 255).astype(np.uint8) for f in frames
+    ]
+
+
 def time_sweep(pipeline, frames, distances, preset: str, curve_sum: bool) -> float:
     t = time.perf_counter()
     pipeline.sweep(frames, distances, preset, curve_sum=curve_sum)
@@ -67,8 +82,10 @@ def measure(packages: dict[str, object], rounds: int) -> list[dict]:
     rows = []
     distances = list(np.linspace(300.0, 1200.0, N_FRAMES))
     for h, w in SIZES:
-        for colour in ("RGB", "gray"):
-            frames = synth_frames(h, w, N_FRAMES, color=colour == "RGB")
+        for colour in ("RGB", "gray", "RGB + noise"):
+            frames = synth_frames(h, w, N_FRAMES, color=colour != "gray")
+            if colour == "RGB + noise":
+                frames = noisy(frames)
             for label, preset, curve_sum in RUNS:
                 times: dict[str, list[float]] = {name: [] for name in packages}
                 for _ in range(rounds):
