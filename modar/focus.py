@@ -114,26 +114,6 @@ WINDOW_RADIUS_SIGMAS = 2.5
 _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
 
-def laplacian_5point(src: np.ndarray, dst: np.ndarray, pad: np.ndarray) -> np.ndarray:
-    """``cv2.Laplacian(src, ksize=1)`` with replicated borders (north + south + east + west
-    − 4 · centre) into ``dst``: int16 from a uint8 ``src`` (exact: |Δ| ≤ 1020), float32 from
-    float32. Four adds of shifted views of one padded copy, ``pad`` (at least (h+2)×(w+2), of
-    ``dst``'s dtype): OpenCV runs its ``ksize=1`` Laplacian as a general 3×3 filter, 1.3× the
-    time at 1456 px wide."""
-    h, w = src.shape
-    p = pad[: h + 2, : w + 2]
-    if src.dtype == p.dtype:
-        cv2.copyMakeBorder(src, 1, 1, 1, 1, cv2.BORDER_REPLICATE, dst=p)
-    else:  # uint8 into the int16 pad: the centre, then its replicated ring
-        np.copyto(p[1:-1, 1:-1], src)
-        p[0, 1:-1], p[-1, 1:-1] = p[1, 1:-1], p[-2, 1:-1]
-        p[:, 0], p[:, -1] = p[:, 1], p[:, -2]
-    cv2.add(p[:-2, 1:-1], p[2:, 1:-1], dst=dst)
-    cv2.add(dst, p[1:-1, :-2], dst=dst)
-    cv2.add(dst, p[1:-1, 2:], dst=dst)
-    return cv2.addWeighted(dst, 1.0, p[1:-1, 1:-1], -4.0, 0.0, dst=dst)
-
-
 def gaussian_ksize(sigma: float) -> int:
     """Odd kernel size covering ±3 sigma (at least 3)."""
     return max(3, 2 * int(math.ceil(3.0 * sigma)) + 1)
@@ -349,8 +329,7 @@ class LaplacianEnergy:
         if self._buf is None or self._buf.shape != (rows, gray.shape[1]):
             self._buf = np.empty((rows, gray.shape[1]), np.float32)
             self._blur = np.empty_like(self._buf)
-            self._lap = np.empty((rows, gray.shape[1]), np.int16)
-            self._pads: dict[type, np.ndarray] = {}  # the Laplacian's padded copy, by dtype
+            self._as_float = np.empty_like(self._buf)
         if stripe == gray.shape[0]:  # one pass (a stripe of a sweep): straight into ``out``
             self._stripe(gray, self._buf, out)
             return out
@@ -359,25 +338,18 @@ class LaplacianEnergy:
             out[dst] = self._stripe(gray[src], self._buf[:n], self._blur[:n])[crop]
         return out
 
-    def _pad(self, dtype: type) -> np.ndarray:
-        if dtype not in self._pads:
-            rows, w = self._buf.shape
-            self._pads[dtype] = np.empty((rows + 2, w + 2), dtype)
-        return self._pads[dtype]
-
     def _stripe(self, gray: np.ndarray, buf: np.ndarray, blur: np.ndarray) -> np.ndarray:
         src = gray
         if self.sigma > 0:  # straight from the frame's dtype to float32 (no converted copy)
             g = self._pre_kernel
             src = cv2.sepFilter2D(gray, cv2.CV_32F, g, g, borderType=cv2.BORDER_REPLICATE)
-        if src.dtype == np.uint8:
-            # Exact in int16 and its square exact in float32: the same energy as a float
-            # Laplacian, in half the time.
-            lap = laplacian_5point(src, self._lap[: src.shape[0]], self._pad(np.int16))
-            cv2.multiply(lap, lap, dst=buf, dtype=cv2.CV_32F)
-        else:
-            laplacian_5point(src, buf, self._pad(np.float32))
-            cv2.multiply(buf, buf, dst=buf)
+        if src.dtype != np.float32:
+            # 8-bit luma as float32 first: OpenCV's float Laplacian is SIMD, its 8-bit -> int16
+            # one a general 3×3 filter; converting and all is 1.4× faster, and exact (integers).
+            src = self._as_float[: src.shape[0]]
+            np.copyto(src, gray)
+        cv2.Laplacian(src, cv2.CV_32F, dst=buf, ksize=1, borderType=cv2.BORDER_REPLICATE)
+        cv2.multiply(buf, buf, dst=buf)
         k = self.window_ksize
         return cv2.GaussianBlur(
             buf, (k, k), self.window_sigma_px, dst=blur, borderType=cv2.BORDER_REFLECT

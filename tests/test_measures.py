@@ -4,15 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from modar.focus import (
-    FocusMeasure,
-    LaplacianEnergy,
-    LoG,
-    gaussian_ksize,
-    laplacian_5point,
-    to_gray,
-    window_mean,
-)
+from modar.focus import FocusMeasure, LaplacianEnergy, LoG, gaussian_ksize, to_gray, window_mean
 from modar.measures import MEASURES, make_measure
 from modar.method import PRESETS
 from modar.pipeline import refine
@@ -137,28 +129,9 @@ def _whole_frame_energy(gray, m: LaplacianEnergy) -> np.ndarray:
     if m.sigma > 0:
         g = cv2.getGaussianKernel(gaussian_ksize(m.sigma), m.sigma, cv2.CV_32F)
         src = cv2.sepFilter2D(gray, cv2.CV_32F, g, g, borderType=cv2.BORDER_REPLICATE)
-    if src.dtype == np.uint8:
-        lap = cv2.Laplacian(src, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
-    else:  # the float sums in laplacian_5point's order (OpenCV's filter adds in another)
-        h, w = src.shape
-        lap = laplacian_5point(src, np.empty_like(src), np.empty((h + 2, w + 2), np.float32))
+    lap = cv2.Laplacian(src, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
     k = m.window_ksize
     return cv2.GaussianBlur(lap * lap, (k, k), m.window_sigma_px, borderType=cv2.BORDER_REFLECT)
-
-
-@pytest.mark.parametrize("shape", [(1, 1), (2, 5), (37, 64)])
-def test_the_5_point_laplacian_is_opencvs(rng, shape):
-    """Exact from uint8 (int16), within float rounding from float32, borders replicated."""
-    gray = (rng.random(shape) * 255).astype(np.uint8)
-    h, w = shape
-    lap = laplacian_5point(gray, np.empty(shape, np.int16), np.empty((h + 9, w + 2), np.int16))
-    assert np.array_equal(
-        lap, cv2.Laplacian(gray, cv2.CV_16S, ksize=1, borderType=cv2.BORDER_REPLICATE)
-    )
-    f = gray.astype(np.float32) / 7.0
-    lap = laplacian_5point(f, np.empty(shape, np.float32), np.empty((h + 2, w + 2), np.float32))
-    ref = cv2.Laplacian(f, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
-    np.testing.assert_allclose(lap, ref, atol=1e-4)
 
 
 @pytest.mark.parametrize(
