@@ -555,11 +555,11 @@ def test_the_adapted_energy_of_noise_stays_at_the_reference_level() -> None:
     assert float(loud[inner].mean()) == pytest.approx(float(ref[inner].mean()), rel=0.1)
 
 
-@pytest.mark.parametrize("n", [14, 40])
+@pytest.mark.parametrize("n", [14, 40, 300])
 def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep(n) -> None:
     """Frames taller than a stripe, winners that move (and come back after more than k frames),
-    both sweep directions: the circular window and every plane (up to 3k planes) read the codes
-    of planes index−k … index+k, as computed here by brute force."""
+    both sweep directions, an index past uint8 (300): the circular window and every plane (up to
+    3k planes) read the codes of planes index−k … index+k, as computed here by brute force."""
     rng = np.random.default_rng(4)
     k = 5
     values = rng.random((n, 300, 7)).astype(np.float32) + 0.01
