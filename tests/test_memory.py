@@ -89,7 +89,7 @@ def _peaks(stacks, method) -> dict[tuple[int, int, int], int]:
 
 @pytest.mark.parametrize(
     "method, per_pixel", [("default", 56), ("thesis", 32)]
-)  # measured 49 and 19 B/px (main before issue 13: 80 and 67)
+)  # measured 52 and 19 B/px (main before issue 13: 80 and 67)
 def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
     stacks, one_stripe_worker, method, per_pixel
 ):
@@ -109,7 +109,7 @@ def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
 @pytest.mark.parametrize("method", ["default", "thesis"])
 def test_the_stripe_threads_stay_in_the_budget(stacks, method):
     """Two stripe threads hold two half-height stripes' temporaries: the peak at 512×384 stays
-    under 64 B/px whatever their timing (measured 45–55 B/px default, 20–23 thesis)."""
+    under 64 B/px whatever their timing (measured 58–59 B/px default, 20–23 thesis)."""
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:
