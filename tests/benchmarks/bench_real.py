@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"# A real 3 MP stack: `modar depth` against enfuse ({datetime.date.today().isoformat()})",
                     "",
                     f"`python tests/benchmarks/bench_real.py"
-                    f"{' --baseline ' + args.baseline_label.upper() if args.baseline else ''}"
+                    f"{' --baseline MODAR --baseline-label ' + repr(args.baseline_label) if args.baseline else ''}"
                     f"{' --long' if args.long else ''} --write`: {len(frames)} frames of {args.stack.name} "
                     f"({w}×{h}), "
                     f"medians of {args.runs} rounds, each command a whole process (imports, "
