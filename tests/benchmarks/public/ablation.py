@@ -177,6 +177,13 @@ DROPPED = [
     "on every set (stone 0.799 -> 0.809, backgammon 0.511 -> 0.531, dino 0.359 -> 0.373), against "
     "backgammon 2.480 -> 2.415, pcb card 1.749 -> 1.739, stone-shipped 0.442 -> 0.437: a narrower "
     "window by another name; ±2.5 sigma kept.",
+    "Leaving out of the energy window the 3×3 stencils that cross a JPEG 8×8 block boundary "
+    "(normalised convolution; pcb only, the one JPEG set): at the boundaries the Laplacian energy is"
+    " 3× the blocks' interior in the pcb's defocused frames (1.7× in the sharp one), yet the barcode"
+    " card goes 1.749 -> 1.746, odd/even 1.272 -> 1.281. Inside the light bars the defocused frames "
+    "still hold 5–10 dB more energy than the sharp frame, whose bars are flat (JPEG codes them by "
+    "their DC; its noise estimate there is 0.26 gray levels): the codec's noise around blurred "
+    "edges, not the edges' own blur (which, 20 px away, gives ~−16 dB). Dropped.",
 ]
 
 
