@@ -195,8 +195,8 @@ class Neighbours:
         through :func:`neighbour_window`). ``copy=False`` hands over the tracker's own array (the
         sweep is over) and frees the ring."""
         assert self._planes is not None
-        if self.every_plane:
-            out = self._planes.copy() if copy else self._planes
+        if self.every_plane:  # the frames so far (a state taken mid-sweep has fewer)
+            out = self._planes[:n_frames].copy() if copy else self._planes[:n_frames]
             return out[::-1] if flip else out
         m = self._planes.shape[0]
         # Near to far, plane p is sweep frame n − 1 − p: slot s takes slot (n − 1 − s) mod m.
@@ -338,6 +338,9 @@ class FocusAccumulator:
             raise ValueError(
                 f"{where}: frames must arrive in monotonic focus-distance order (previous {d[-1]} mm)"
             )
+        if len(shape) == 2 and shape[1] < 2:
+            # (OpenCV would read a 4×1 or 1×1 stripe as the scalar it is compared with)
+            raise ValueError(f"{where}: frames must be at least 2 pixels wide, got {tuple(shape)}")
         if self._best is not None and tuple(shape) != self._best.shape:
             raise ValueError(
                 f"{where}: shape {tuple(shape)} differs from the first frame's {self._best.shape}"
@@ -465,6 +468,8 @@ class FocusAccumulator:
         n = self.n_frames
         if self._best is None or n < 2:
             raise ValueError(f"depth from focus needs at least 2 frames, got {n}")
+        if self._taken:
+            raise ValueError("this sweep's state was already taken without a copy")
         flip = self.distances_mm[-1] < self.distances_mm[0]
         keep = (lambda a: a.copy()) if copy else (lambda a: a)
         index = keep(self._index)

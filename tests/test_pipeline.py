@@ -580,6 +580,35 @@ def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep(n) -> None:
             np.testing.assert_array_equal(neighbour_window(st, k, slice(0, 300)), expect)
 
 
+def test_a_far_to_near_short_sweep_taken_midway_reads_the_frames_so_far() -> None:
+    """The every-plane store holds planes for the whole declared sweep: a state copied after
+    three of six frames (far to near) flips the three, not the six."""
+    v = np.random.default_rng(0).random((6, 2, 3)).astype(np.float32) + 0.01
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(2, n_frames=6)])
+    for i in (5, 4, 3):
+        acc.add(v[i], None, 100.0 + i)
+    st = acc.state()
+    codes = encode_log(v[3:].reshape(-1, 3)).reshape(3, 2, 3)  # planes 0 … 2 are frames 3 … 5
+    window = neighbour_window(st, 2, slice(0, 2))
+    win = v[3:].argmax(0)
+    for j in (-2, -1, 1, 2):
+        p = win + j
+        ok = (p >= 0) & (p < 3)
+        expect = np.where(ok, np.take_along_axis(codes, np.clip(p, 0, 2)[None], 0)[0], 0)
+        np.testing.assert_array_equal(window[2 + j], expect)
+
+
+def test_frames_one_pixel_wide_and_a_second_handover_are_refused() -> None:
+    acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(1)])
+    with pytest.raises(ValueError, match="frame 0 .*at least 2 pixels wide"):
+        acc.add(np.ones((4, 1), np.float32), None, 100.0)
+    for i in range(3):
+        acc.add(np.full((4, 2), float(i), np.float32), None, 100.0 + i)
+    acc.state(copy=False)
+    with pytest.raises(ValueError, match="already taken"):
+        acc.state(copy=False)
+
+
 @pytest.mark.parametrize("n_frames", [9, None])
 def test_the_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch, n_frames) -> None:
     """Frames wider (or stripes taller) than cv2.remap takes gather by a flat take instead: the
