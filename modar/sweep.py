@@ -138,7 +138,7 @@ class Neighbours:
     The memory is ``2·min(n, 3k + 1)`` bytes a pixel (and one for the live mask), whatever the
     number of frames; the temporaries are a stripe (:mod:`modar.stripes`). The circular window
     replaced a window of 2k planes filled by 2k masked copies a frame: the default's 1456×1088
-    streaming 8.9 -> 7.9 ms a frame in one A/B run (k = 5; +2 bytes a pixel).
+    streaming 8.9 -> 7.9 ms a frame in one A/B run (k = 5; +3 bytes a pixel).
     """
 
     def __init__(self, k: int, n_frames: int | None = None) -> None:
