@@ -184,6 +184,10 @@ DROPPED = [
     "still hold 5–10 dB more energy than the sharp frame, whose bars are flat (JPEG codes them by "
     "their DC; its noise estimate there is 0.26 gray levels): the codec's noise around blurred "
     "edges, not the edges' own blur (which, 20 px away, gives ~−16 dB). Dropped.",
+    "The circular neighbour window without its ring (a winner that returns after more than k frames "
+    "gets no planes before it; 10 bytes a pixel less, the 21-plane pcb run's 232 MiB to about 200): "
+    "stone 0.383 -> 0.413 (past 0.9 × SML), stone-shipped 0.442 -> 0.465, backgammon 2.480 -> 2.479,"
+    " odd/even stone 0.799 -> 0.885: the stone's second peaks need their planes; the ring stays.",
 ]
 
 
