@@ -140,9 +140,9 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
     # A sample is in the lobe above this code (never below 0: code 0 means no such plane).
     floor = c0.astype(np.int32)
     floor += int(round(np.log(LOBE_FLOOR) * LOG_STEPS)) if LOBE_FLOOR > 0 else -(2**31 - 1)
-    floor = np.maximum(floor, 0).astype(np.uint16)
+    floor = np.maximum(floor, 0).astype(codes.dtype)
     t = [np.zeros(shape, np.int32) for _ in range(3)]  # Σ (code − code0)·x^p over the lobe
-    drop, jd = np.empty(shape, np.uint16), np.empty(shape, np.int32)
+    drop, jd = np.empty(shape, codes.dtype), np.empty(shape, np.int32)
     reach = []
     for side in (-1, 1):
         alive = np.ones(shape, bool)
@@ -156,7 +156,7 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
             cv2.subtract(c0, cj, dst=drop)
             drop *= alive
             s[0] += drop
-            # In int32: drop · j² passes uint16 for j ≥ 13 (drops reach ~411 in the lobe).
+            # In int32: drop · j² passes 16 bits for j ≥ 16 (drops reach 255).
             s[1] += np.multiply(drop, j, out=jd, dtype=np.int32)
             s[2] += np.multiply(drop, j * j, out=jd, dtype=np.int32)
         reach.append(count)

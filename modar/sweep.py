@@ -47,9 +47,9 @@ class FocusState:
     index : uint8 or uint16 H×W, the frame index of the strongest response.
     composite : H×W(×3) or None, the winning frame's pixels.
     distances_mm : focus distance of each plane, increasing.
-    extras : what the trackers kept, by name (``"window"``: uint16 (2K+1)×H×W log codes —
+    extras : what the trackers kept, by name (``"window"``: uint8 (2K+1)×H×W log codes —
         :func:`decode_log` — of the responses of planes index−K … index+K, plane p in slot
-        p mod 2K+1; or, from a short sweep, ``"planes"``: uint16 n×H×W codes of every plane —
+        p mod 2K+1; or, from a short sweep, ``"planes"``: uint8 n×H×W codes of every plane —
         read either through :func:`neighbour_window`; ``"sum"``: float32 H×W).
     key : hashable; equal keys mean equal states (the sweep's identity and its measure).
     """
@@ -92,31 +92,34 @@ class Tracker(Protocol):
         """What the state keeps; ``index`` is the running best's final index (sweep order)."""
 
 
-#: The neighbours' samples are kept as ``round(LOG_STEPS · (ln(response) + LOG_OFFSET))`` in uint16
-#: (0 = no such plane): half the memory of float32, and the peak fits work on logs anyway. A step
-#: of 1/256 in ln is 0.4 % of the response; responses from e^-40 to e^200 fit.
-LOG_STEPS = 256.0
-LOG_OFFSET = 40.0
+#: The neighbours' samples are kept as ``round(LOG_STEPS · (ln(response) + LOG_OFFSET))`` in uint8
+#: (0 = no such plane): a quarter of the memory of float32, and the peak fits work on logs anyway.
+#: A step of 1/12 in ln is 8 % of the response (0.36 dB). Codes 1 … 255 span e^-7 … e^14.25, in
+#: squared gray levels 0.0009 … 1.5e6: below, a Laplacian of 0.03 gray levels (8-bit rounding
+#: alone gives ~1); above, the largest energy an 8-bit image has (4 · 255)². Responses past
+#: either end take the end's code. On the public suite these codes and uint16 codes at a step of
+#: 1/256 gave the same MAE to ±0.001 plane (stone, backgammon, stone-shipped) and the pcb card's
+#: plane RMS 1.749 -> 1.746.
+LOG_STEPS = 12.0
+LOG_OFFSET = 7.0
+_DECODE = np.float32(np.arange(256) / LOG_STEPS - LOG_OFFSET)
+_DECODE[0] = np.nan
 
 
 def encode_log(
     response: np.ndarray, out: np.ndarray | None = None, scratch: np.ndarray | None = None
 ) -> np.ndarray:
-    """uint16 codes of a float32 response (see :data:`LOG_STEPS`); never 0 (that means "none")."""
-    scratch = cv2.max(response, float(np.exp(-LOG_OFFSET + 1.0)), dst=scratch)
+    """uint8 codes of a float32 response (see :data:`LOG_STEPS`); never 0 (that means "none")."""
+    scratch = cv2.max(response, float(np.exp(-LOG_OFFSET + 1.0 / LOG_STEPS)), dst=scratch)
     cv2.log(scratch, dst=scratch)
     return cv2.addWeighted(
-        scratch, LOG_STEPS, scratch, 0.0, LOG_STEPS * LOG_OFFSET, dst=out, dtype=cv2.CV_16U
+        scratch, LOG_STEPS, scratch, 0.0, LOG_STEPS * LOG_OFFSET, dst=out, dtype=cv2.CV_8U
     )
 
 
 def decode_log(codes: np.ndarray) -> np.ndarray:
     """ln(response) as float32 from :func:`encode_log` codes; NaN where the code is 0 (no plane)."""
-    out = codes.astype(np.float32)
-    out *= np.float32(1.0 / LOG_STEPS)
-    out -= np.float32(LOG_OFFSET)
-    out[codes == 0] = np.nan
-    return out
+    return _DECODE[codes]
 
 
 class Neighbours:
@@ -124,7 +127,7 @@ class Neighbours:
 
     Two stores, one result for the peak fit (:func:`neighbour_window`):
 
-    * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint16,
+    * ``n_frames`` given and at most ``3k`` (a short sweep): every frame's codes, n×H×W uint8,
       one encode per frame and nothing else; the state holds them as ``extras["planes"]``.
     * otherwise a circular window of ``m = 2k + 1`` slots: frame ``f``'s codes go to slot
       ``f mod m`` of the pixels still *live* — whose winner is at most ``k`` frames back, so that
@@ -135,7 +138,7 @@ class Neighbours:
       every pixel's last ``k`` frames (skipped in stripes where none did). The state holds the
       slots as ``extras["window"]``, near to far (a far-to-near sweep's slots are reordered).
 
-    The memory is ``2·min(n, 3k + 1)`` bytes a pixel (and one for the live mask), whatever the
+    The memory is ``min(n, 3k + 1)`` bytes a pixel (and one for the live mask), whatever the
     number of frames; the temporaries are a stripe (:mod:`modar.stripes`). The circular window
     replaced a window of 2k planes filled by 2k masked copies a frame: the default's 1456×1088
     streaming 8.9 -> 7.9 ms a frame in one A/B run (k = 5; +3 bytes a pixel).
@@ -160,10 +163,10 @@ class Neighbours:
         rows = min(STRIPE_ROWS, shape[0])
         self._scratch = np.empty((rows, shape[1]), np.float32)
         if self.every_plane:
-            self._planes = np.zeros((self.n_frames, *shape), np.uint16)
+            self._planes = np.zeros((self.n_frames, *shape), np.uint8)
             return
-        self._planes = np.zeros((2 * self.k + 1, *shape), np.uint16)  # frame f in slot f mod m
-        self._ring = np.zeros((self.k, *shape), np.uint16)  # every pixel's frame f in slot f mod k
+        self._planes = np.zeros((2 * self.k + 1, *shape), np.uint8)  # frame f in slot f mod m
+        self._ring = np.zeros((self.k, *shape), np.uint8)  # every pixel's frame f in slot f mod k
         self._live = np.zeros(shape, np.uint8)  # 255: the last frame went to the pixel's slots
         self._gap = np.empty((rows, shape[1]), np.uint8)
 
@@ -190,7 +193,7 @@ class Neighbours:
         cv2.copyTo(codes, live, slots[n % m][rows])
 
     def result(self, n_frames: int, flip: bool, index: np.ndarray, copy: bool = True) -> np.ndarray:
-        """Every plane's codes (n×H×W, near to far), or the circular window: uint16 m×H×W, plane
+        """Every plane's codes (n×H×W, near to far), or the circular window: uint8 m×H×W, plane
         p's codes in slot p mod m for the planes index−k … index+k (other slots: stale; read
         through :func:`neighbour_window`). ``copy=False`` hands over the tracker's own array (the
         sweep is over) and frees the ring."""
@@ -214,7 +217,7 @@ class Neighbours:
 
 
 def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
-    """uint16 (2k+1)×rows×W log codes of planes index−k … index+k over ``rows`` of a state (0: no
+    """uint8 (2k+1)×rows×W log codes of planes index−k … index+k over ``rows`` of a state (0: no
     such plane or the winner itself), from either store of :class:`Neighbours`; ``None`` when the
     sweep kept no neighbours, or fewer than ``k`` on each side."""
     window = state.extras.get("window")
@@ -240,8 +243,8 @@ def _gather(planes: np.ndarray, index: np.ndarray, k: int, slot: np.ndarray) -> 
     stripe's planes and a zero plane stacked as one tall image: a nearest-neighbour remap at
     whole-pixel rows (exact), 1.5× NumPy's flat take, which serves images past remap's limit."""
     n, (r, w) = planes.shape[0], index.shape
-    out = np.zeros((2 * k + 1, r, w), np.uint16)
-    tall = np.zeros(((n + 1) * r, w), np.uint16)
+    out = np.zeros((2 * k + 1, r, w), planes.dtype)
+    tall = np.zeros(((n + 1) * r, w), planes.dtype)
     tall[: n * r] = planes.reshape(n * r, w)
     if max((n + 1) * r, w) >= _REMAP_MAX:
         flat, base = tall.reshape(-1), np.arange(r * w, dtype=np.intp).reshape(r, w)

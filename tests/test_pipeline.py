@@ -21,6 +21,7 @@ from modar.stages import (
     select,
 )
 from modar.sweep import (
+    LOG_STEPS,
     CurveSum,
     FocusAccumulator,
     FocusState,
@@ -92,7 +93,7 @@ def test_neighbours_are_the_winners_planes_both_ways(n_frames) -> None:
                 if j == 0:
                     assert np.isnan(nb[3, x])
                 elif 0 <= plane < 9:
-                    assert abs(nb[j + 3, x] - np.log(values[plane, x])) <= 0.5 / 256 + 1e-6
+                    assert abs(nb[j + 3, x] - np.log(values[plane, x])) <= 0.5 / LOG_STEPS + 1e-6
                 else:
                     assert np.isnan(nb[j + 3, x])
         np.testing.assert_allclose(st.extras["sum"][0], values.sum(0), rtol=1e-6)
@@ -112,7 +113,7 @@ def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
     )
     k = 1 if model == "gauss3" else 5
     m = 2 * k + 1
-    nb = np.zeros((m, 1, peaks.size), np.uint16)  # plane p in slot p mod m, index−k … index+k
+    nb = np.zeros((m, 1, peaks.size), np.uint8)  # plane p in slot p mod m, index−k … index+k
     for x in range(peaks.size):
         w = int(values[:, x].argmax())
         for j in range(-k, k + 1):
@@ -121,8 +122,10 @@ def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
                 nb[(w + j) % m, 0, x] = code
     st.extras["window"] = nb
     peak = fit_peak(st, PeakConfig(model))
-    # The samples are kept as logs in steps of 1/256: a few thousandths of a plane.
-    np.testing.assert_allclose(peak.index[0], peaks, atol=5e-3)
+    # The samples are kept as 8-bit logs in steps of 1/12 (±0.042 in ln): this curve drops 0.17
+    # from its peak to the next plane, so three samples place the apex to about a tenth of a plane
+    # and the lobe's ~9 to a few hundredths.
+    np.testing.assert_allclose(peak.index[0], peaks, atol=0.15 if model == "gauss3" else 0.03)
 
 
 def test_select_applies_each_threshold() -> None:
@@ -629,8 +632,9 @@ def test_the_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch, n_frames
 
 
 def test_the_lobe_fit_finds_broad_peaks_with_the_widest_window() -> None:
-    """half_width_planes up to 16: the lobe's integer sums stay exact (drop · j² passes uint16 at
-    j ≥ 13), so a broad Gaussian focus curve's peak comes back to a few hundredths of a plane."""
+    """half_width_planes up to 16: the lobe's integer sums stay exact (drop · j² needs int32), so
+    a broad Gaussian focus curve's peak comes back to about a tenth of a plane (it drops less than
+    one 8-bit log code a plane near its peak)."""
     from modar.stages import PeakConfig, fit_peak
 
     n, true = 60, np.array([[20.3, 31.75, 40.5]], np.float32)
@@ -641,7 +645,7 @@ def test_the_lobe_fit_finds_broad_peaks_with_the_widest_window() -> None:
         acc.add(values[i], None, 100.0 + i)
     st = acc.state(copy=False)
     peak = fit_peak(st, PeakConfig(half_width_planes=16))
-    np.testing.assert_allclose(peak.index, true, atol=0.05)
+    np.testing.assert_allclose(peak.index, true, atol=0.15)
 
 
 def test_a_one_shot_refine_gives_the_same_map_and_spends_the_state(slanted) -> None:
