@@ -88,8 +88,8 @@ def _peaks(stacks, method) -> dict[tuple[int, int, int], int]:
 
 
 @pytest.mark.parametrize(
-    "method, per_pixel", [("default", 56), ("thesis", 32)]
-)  # measured 52 and 19 B/px (main before issue 13: 80 and 67)
+    "method, per_pixel", [("default", 44), ("thesis", 32)]
+)  # measured 36 and 19 B/px (52 with 16-bit log codes; main before issue 13: 80 and 67)
 def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
     stacks, one_stripe_worker, method, per_pixel
 ):
@@ -109,7 +109,7 @@ def test_the_depth_pipeline_costs_bytes_per_pixel_whatever_the_plane_count(
 @pytest.mark.parametrize("method", ["default", "thesis"])
 def test_the_stripe_threads_stay_in_the_budget(stacks, method):
     """Two stripe threads hold two half-height stripes' temporaries: the peak at 512×384 stays
-    under 64 B/px whatever their timing (measured 58–59 B/px default, 20–23 thesis)."""
+    under 64 B/px whatever their timing (measured 42 B/px default, 20–23 thesis)."""
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:
