@@ -132,49 +132,68 @@ _SOLVERS: dict[int, np.ndarray] = {}
 def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
     """Offset of the least-squares parabola's apex through the logged samples of the main lobe: the
     winner, its two neighbours, and further planes outwards while their response stays above
-    :data:`LOBE_FLOOR` of the peak. Works on the log codes (:func:`modar.sweep.encode_log`) in
+    :data:`LOBE_FLOOR` of the peak. Works on the log codes (:func:`modar.sweep.encode_log`) as
     integers: the sums are exact, and nothing is decoded."""
     k = (codes.shape[0] - 1) // 2
-    shape = best.shape
     c0 = encode_log(best)
     # A sample is in the lobe above this code (never below 0: code 0 means no such plane).
-    floor = c0.astype(np.int32)
-    floor += int(round(np.log(LOBE_FLOOR) * LOG_STEPS)) if LOBE_FLOOR > 0 else -(2**31 - 1)
-    floor = np.maximum(floor, 0).astype(codes.dtype)
-    t = [np.zeros(shape, np.int32) for _ in range(3)]  # Σ (code − code0)·x^p over the lobe
-    drop, jd = np.empty(shape, codes.dtype), np.empty(shape, np.int32)
-    reach = []
+    lobe = -int(round(np.log(LOBE_FLOOR) * LOG_STEPS)) if LOBE_FLOOR > 0 else 255
+    floor = cv2.subtract(c0, min(lobe, 255))
+    sums, reach = [], []
     for side in (-1, 1):
-        alive = np.ones(shape, bool)
-        count = np.zeros(shape, np.int32)
-        s = [np.zeros(shape, np.int32) for _ in range(3)]  # Σ drop·j^p on this side
-        for j in range(1, k + 1):
-            cj = codes[k + side * j]
-            alive &= cj > (0 if j == 1 else floor)
-            count += alive
-            # code0 − code, saturated at 0 (the winner is the curve's maximum: it is ≥ 0 anyway).
-            cv2.subtract(c0, cj, dst=drop)
-            drop *= alive
-            s[0] += drop
-            # In int32: drop · j² passes 16 bits for j ≥ 16 (drops reach 255).
-            s[1] += np.multiply(drop, j, out=jd, dtype=np.int32)
-            s[2] += np.multiply(drop, j * j, out=jd, dtype=np.int32)
+        drops, count = _lobe_side([codes[k + side * j] for j in range(1, k + 1)], c0, floor)
+        sums.append(drops)
         reach.append(count)
-        t[0] -= s[0]
-        t[1] -= s[1] if side > 0 else -s[1]  # x = side · j
-        t[2] -= s[2]
+    # t_p = Σ (code − code0)·x^p over the lobe, x = side · j: exact integers in float32.
+    (l0, l1, l2), (r0, r1, r2) = sums
+    tf = [-(l0 + r0), l1 - r1, -(l2 + r2)]
     # The inverse normal matrix's two rows depend on the lobe's reach alone: six small tables.
     if k not in _SOLVERS:  # (setdefault would solve them again on every call)
         _SOLVERS[k] = _lobe_solvers(k)
     solvers = _SOLVERS[k].reshape(-1, 6)
-    shape_id = reach[0] * (k + 1) + reach[1]
-    r = [np.take(solvers[:, i], shape_id) for i in range(6)]
-    tf = [v.astype(np.float32) for v in t]  # in code units: the scale cancels in −c1 / 2c2
+    shape_id = cv2.add(cv2.multiply(reach[0], k + 1), reach[1])  # uint8 for k ≤ 15
+    if solvers.shape[0] <= 256:
+        table = np.full((256, 6), np.nan, np.float32)
+        table[: solvers.shape[0]] = solvers
+        r = [cv2.LUT(shape_id, np.ascontiguousarray(table[:, i])) for i in range(6)]
+    else:
+        ids = reach[0].astype(np.intp) * (k + 1) + reach[1]
+        r = [np.take(solvers[:, i], ids) for i in range(6)]
     c1 = r[0] * tf[0] + r[1] * tf[1] + r[2] * tf[2]
     c2 = r[3] * tf[0] + r[4] * tf[1] + r[5] * tf[2]
     ok = np.isfinite(c2) & (c2 < 0)
-    off = np.divide(-c1, 2 * c2, out=np.zeros(shape, np.float32), where=ok)
+    off = np.divide(-c1, 2 * c2, out=np.zeros(best.shape, np.float32), where=ok)
     return np.clip(off, -MAX_SHIFT_PLANES, MAX_SHIFT_PLANES).astype(np.float32)
+
+
+def _lobe_side(
+    side: list[np.ndarray], c0: np.ndarray, floor: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """One side of the lobe (``side[j − 1]``: the codes j planes out): the sums Σ drop·j^p
+    (p = 0, 1, 2; drop = code0 − code_j, float32, exact) over the planes while they stay in the
+    lobe, and how many do (uint8). Three running sums of masked adds give them: P = Σ_{i≤j} drop_i,
+    Q = Σ P, R = Σ Q, then Σ j·drop = (k+1)·P − Q and Σ j²·drop = 2R − (k+1)(k+2)·P + (2k+3)·Σ j·drop
+    (OpenCV's saturating uint8 arithmetic and masked accumulate: 2x NumPy's int32 sums)."""
+    k, shape = len(side), c0.shape
+    alive = np.full(shape, 255, np.uint8)
+    inside, drop = np.empty(shape, np.uint8), np.empty(shape, np.uint8)
+    count = np.zeros(shape, np.uint8)
+    p, q, r = (np.zeros(shape, np.float32) for _ in range(3))
+    for j, cj in enumerate(side, start=1):
+        if j == 1:
+            cv2.compare(cj, 0, cv2.CMP_GT, dst=inside)
+        else:
+            cv2.compare(cj, floor, cv2.CMP_GT, dst=inside)
+        cv2.bitwise_and(alive, inside, dst=alive)
+        # code0 − code, saturated at 0 (the winner is the curve's maximum: it is ≥ 0 anyway).
+        cv2.subtract(c0, cj, dst=drop)
+        cv2.accumulate(drop, p, mask=alive)
+        cv2.add(count, 1, dst=count, mask=alive)
+        cv2.add(q, p, dst=q)
+        cv2.add(r, q, dst=r)
+    s1 = (k + 1) * p - q
+    s2 = 2 * r - ((k + 1) * (k + 2)) * p + (2 * k + 3) * s1
+    return [p, s1, s2], count
 
 
 def _gauss3(logs: np.ndarray, l0: np.ndarray) -> np.ndarray:
