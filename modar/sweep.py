@@ -230,7 +230,33 @@ def neighbour_window(state: FocusState, k: int, rows: slice) -> np.ndarray:
     n, m = state.n_frames, store.shape[0]
     planes = np.arange(n)[None, :] + np.arange(-k, k + 1)[:, None]
     slot = np.where((planes >= 0) & (planes < n), planes % m, m)
-    return _gather(store[:, rows], state.index[rows], k, slot)
+    index = state.index[rows]
+    # One mask per winning plane and its 2k masked copies, or one remap per offset: the masks win
+    # while there are few planes (n·2k copies against 2k remaps). 64×2048 stripes, one thread:
+    # the pcb's 7 planes 2.31 -> 0.87 ms, 10 planes 2.38 -> 1.08 ms; the stone's 34 planes,
+    # 1000 wide, 1.18 -> 2.44 ms (so the remap there).
+    if index.dtype == np.uint8 and n <= 2 * k + 1:
+        return _gather_masked(store[:, rows], index, k, slot)
+    return _gather(store[:, rows], index, k, slot)
+
+
+def _gather_masked(planes: np.ndarray, index: np.ndarray, k: int, slot: np.ndarray) -> np.ndarray:
+    """:func:`_gather` for an 8-bit index and few planes: the pixels won by each plane at once, a
+    masked copy of each of their neighbour planes (the same result)."""
+    m, (r, w) = planes.shape[0], index.shape
+    out = np.zeros((2 * k + 1, r, w), planes.dtype)
+    lut, won = np.zeros(256, np.uint8), np.empty((r, w), np.uint8)
+    for i in range(slot.shape[1]):
+        lut[i] = 255
+        cv2.LUT(index, lut, dst=won)
+        lut[i] = 0
+        if not cv2.countNonZero(won):
+            continue
+        for j in range(-k, k + 1):
+            s = int(slot[j + k, i])
+            if j and s < m:
+                cv2.copyTo(planes[s], won, out[k + j])
+    return out
 
 
 #: cv2.remap's limit on its source's rows and columns (SHRT_MAX).

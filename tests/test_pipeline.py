@@ -558,11 +558,12 @@ def test_the_adapted_energy_of_noise_stays_at_the_reference_level() -> None:
     assert float(loud[inner].mean()) == pytest.approx(float(ref[inner].mean()), rel=0.1)
 
 
-@pytest.mark.parametrize("n", [14, 40, 300])
+@pytest.mark.parametrize("n", [8, 11, 14, 40, 300])
 def test_both_neighbour_stores_give_the_same_window_on_a_long_sweep(n) -> None:
     """Frames taller than a stripe, winners that move (and come back after more than k frames),
     both sweep directions, an index past uint8 (300): the circular window and every plane (up to
-    3k planes) read the codes of planes index−k … index+k, as computed here by brute force."""
+    3k planes) read the codes of planes index−k … index+k, as computed here by brute force —
+    gathered by masks (n ≤ 2k + 1) or by remaps."""
     rng = np.random.default_rng(4)
     k = 5
     values = rng.random((n, 300, 7)).astype(np.float32) + 0.01
@@ -612,7 +613,7 @@ def test_frames_one_pixel_wide_and_a_second_handover_are_refused() -> None:
         acc.state(copy=False)
 
 
-@pytest.mark.parametrize("n_frames", [9, None])
+@pytest.mark.parametrize("n_frames", [12, None])
 def test_the_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch, n_frames) -> None:
     """Frames wider (or stripes taller) than cv2.remap takes gather by a flat take instead: the
     same window from either store (the limit lowered here, so that small frames cross it)."""
@@ -620,7 +621,7 @@ def test_the_window_past_cv2_remaps_size_limit_is_the_same(monkeypatch, n_frames
 
     sweep_module = importlib.import_module("modar.sweep")  # (modar.sweep is also a function)
     rng = np.random.default_rng(8)
-    n, k = 9, 4
+    n, k = 12, 4  # more than 2k + 1 planes: gathered by remaps, not by masks
     values = rng.random((n, 40, 9)).astype(np.float32) + 0.01
     acc = FocusAccumulator(keep_composite=False, trackers=[Neighbours(k, n_frames=n_frames)])
     for i in range(n):
