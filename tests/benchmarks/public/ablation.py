@@ -188,6 +188,17 @@ DROPPED = [
     "gets no planes before it; 10 bytes a pixel less, the 21-plane pcb run's 232 MiB to about 200): "
     "stone 0.383 -> 0.413 (past 0.9 × SML), stone-shipped 0.442 -> 0.465, backgammon 2.480 -> 2.479,"
     " odd/even stone 0.799 -> 0.885: the stone's second peaks need their planes; the ring stays.",
+    "Rejecting bleed by the noise floor (then the same fill): a pixel whose winner is more than one "
+    "plane from the winner of the strongest response within R px (its neighbourhood's focused "
+    "plane) and whose energy at that plane is under c × 20σ² (the 3×3 Laplacian's energy of "
+    "white noise, σ from the first frame): on the barcode card the wrong pixels' median energy at "
+    "the card's plane is 1.1× that floor, the right ones' 15×, and with the card's plane known "
+    "(an oracle) c = 1 / 2 / 4 takes the card 1.746 -> 1.53 / 1.32 / 0.99. With the neighbourhood's "
+    "plane (R 16–32 px, c 1–4): card 1.14–1.79, but stone 0.383 -> 0.384–0.599 and stone-shipped "
+    "0.443 -> 0.444–0.653 (a slope's pixels are defocused at their neighbourhood's plane too: 15–25 % "
+    "of the stone rejected); also requiring the pixel 6 / 10 / 15 dB under that strongest "
+    "response (R 32, c 4): card 1.32 / 1.57 / 1.71, stone 0.529 / 0.449 / 0.390. No setting helps "
+    "the card without costing the stone: dropped.",
 ]
 
 
