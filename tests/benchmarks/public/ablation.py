@@ -199,6 +199,13 @@ DROPPED = [
     "of the stone rejected); also requiring the pixel 6 / 10 / 15 dB under that strongest "
     "response (R 32, c 4): card 1.32 / 1.57 / 1.71, stone 0.529 / 0.449 / 0.390. No setting helps "
     "the card without costing the stone: dropped.",
+    "An edge-aware smoothing of the dense map after the median, guided by the composite (MAE / "
+    "bad-1): OpenCV's guided filter, r 1 / 2 px, eps 10: stone 0.383 -> 0.376 / 0.378, "
+    "stone-shipped 0.443 -> 0.434 / 0.434, card 1.746 -> 1.69 / 1.64, but backgammon 2.482 / 0.134 "
+    "-> 2.525 / 0.182 and 2.588 / 0.218 (the comb's teeth smoothed into the far plane; r 4–8 worse "
+    "still); a joint bilateral filter (5 px, sigma colour 10, space 2): stone 0.376, stone-shipped "
+    "0.434, card 1.70, backgammon 2.486 / 0.149. A second edge-aware stage beside the median, for "
+    "2 % on the stone and 11 % more of backgammon's pixels off by a plane: dropped.",
 ]
 
 
