@@ -206,6 +206,14 @@ DROPPED = [
     "still); a joint bilateral filter (5 px, sigma colour 10, space 2): stone 0.376, stone-shipped "
     "0.434, card 1.70, backgammon 2.486 / 0.149. A second edge-aware stage beside the median, for "
     "2 % on the stone and 11 % more of backgammon's pixels off by a plane: dropped.",
+    "The stone, diagnosed (errors less the −0.33-plane offset of its truth): the default's MAE "
+    "0.174 against SML's 0.199, but SML is the more precise in the bulk (median 0.080 against "
+    "0.089, 90th percentile 0.235 against 0.289) and the default wins on the tail (99th percentile "
+    "1.5 against 1.8 planes): its 1.5 px window is noisier than a 9×9 one, the median removes the "
+    "outliers. Keeping more of the measured values beside the median (keep_planes 0 / 0.15 / 0.3 / "
+    "0.5 / 1.0): stone 0.396 / 0.391 / 0.387 / 0.383 / 0.380, backgammon 2.472 / 2.473 / 2.477 / "
+    "2.482 / 2.489, card 1.73 / 1.73 / 1.73 / 1.75 / 1.80; the median's radius 4 / 7 / 11 / 15 px: "
+    "stone 0.406 / 0.383 / 0.401 / 0.440, backgammon 2.73 / 2.48 / 2.77 / 2.95: 0.5 and 7 stay.",
 ]
 
 
