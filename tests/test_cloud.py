@@ -524,6 +524,20 @@ def test_write_depth_color_png_returns_range(tmp_path):
     _assert_no_temp_files(tmp_path, {"c.png", "auto.png"})
 
 
+def test_a_fully_known_depth_picture_is_an_indexed_png_of_the_same_pixels(tmp_path):
+    """Every pixel known: depth_color.png holds colormap indices and the colormap as its palette
+    (a third of the bytes), decoded to what colorize_depth paints; with an unknown pixel, RGB."""
+    depth = np.linspace(500, 1500, 40 * 30, dtype=np.float32).reshape(30, 40)
+    for name, d in (("full.png", depth), ("holes.png", np.where(depth > 1400, np.nan, depth))):
+        lo, hi = write_depth_color_png(tmp_path / name, d, colormap="turbo")
+        expected, elo, ehi = colorize_depth(d, colormap="turbo")
+        assert (lo, hi) == (elo, ehi)
+        np.testing.assert_array_equal(read_image(tmp_path / name), expected)
+    colour_type = lambda name: (tmp_path / name).read_bytes()[25]  # noqa: E731 (IHDR's byte)
+    assert colour_type("full.png") == 3 and colour_type("holes.png") == 2
+    _assert_no_temp_files(tmp_path, {"full.png", "holes.png"})
+
+
 @pytest.mark.parametrize(
     "image",
     [

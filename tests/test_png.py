@@ -52,6 +52,29 @@ def test_encoded_pngs_decode_to_the_same_pixels(kind, shape, deflater):
     assert kinds == [b"IHDR", b"IDAT", b"IEND"]
 
 
+@pytest.mark.parametrize("shape", SHAPES, ids=str)
+def test_an_indexed_png_decodes_to_its_palette_colours(shape):
+    rng = np.random.default_rng(shape[0] * 7 + shape[1])
+    palette = rng.integers(0, 256, (200, 3), dtype=np.uint8)
+    index = rng.integers(0, 200, shape, dtype=np.uint8)
+    data = encode_png(index, palette=palette)
+    assert [k for k, _ in _chunks(data)] == [b"IHDR", b"PLTE", b"IDAT", b"IEND"]
+    assert _chunks(data)[0][1][9] == 3  # colour type: palette indices
+    assert np.array_equal(_decoded(data), palette[index])
+
+
+def test_a_palette_is_checked():
+    index = np.zeros((4, 5), np.uint8)
+    with pytest.raises(ValueError, match="N×3 uint8"):
+        encode_png(index, palette=np.zeros((4, 4), np.uint8))
+    with pytest.raises(ValueError, match="1 … 256 colours"):
+        encode_png(index, palette=np.zeros((257, 3), np.uint8))
+    with pytest.raises(ValueError, match="H×W uint8"):
+        encode_png(np.zeros((4, 5, 3), np.uint8), palette=np.zeros((4, 3), np.uint8))
+    with pytest.raises(ValueError, match="index 9 is past the palette's 4 colours"):
+        encode_png(index + 9, palette=np.zeros((4, 3), np.uint8))
+
+
 def test_the_project_writer_uses_it_and_the_reader_reads_it(tmp_path):
     rng = np.random.default_rng(3)
     rgb = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)

@@ -18,10 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from ..checks import check_depth, check_output_path, check_point_colors, check_points, shape_str
+from ..png import encode_png
 from ..stack import atomic_write_bytes, read_image, write_image
 from ..stripes import stripes
 from .geometry import valid_depth
-from .pictures import colorize_depth, depth_with_colorbar
+from .pictures import (
+    colormap_palette,
+    depth_levels,
+    depth_with_colorbar,
+    paint_levels,
+)
 
 __all__ = [
     "write_ply",
@@ -264,8 +270,15 @@ def write_depth_color_png(
     --------
     >>> lo, hi = write_depth_color_png("depth_color.png", depth_mm)  # doctest: +SKIP
     """
-    rgb, lo, hi = colorize_depth(depth_mm, vmin_mm=vmin_mm, vmax_mm=vmax_mm, colormap=colormap)
     path = check_output_path(path, (".png",), "PNG")
+    palette = colormap_palette(colormap)
+    levels, valid, lo, hi = depth_levels(depth_mm, vmin_mm=vmin_mm, vmax_mm=vmax_mm)
+    if not colorbar and levels.ndim == 2 and levels.size and valid.all():
+        # Every pixel known: the picture is the colormap's colours alone, an indexed PNG (the
+        # same pixels decoded; the 3 MP pcb's 3.0 -> 1.2 MB, its encode 21 -> 10 ms).
+        atomic_write_bytes(path, encode_png(levels, palette=palette))
+        return lo, hi
+    rgb = paint_levels(levels, valid, colormap)
     if colorbar and math.isfinite(lo) and math.isfinite(hi):
         rgb = depth_with_colorbar(rgb, lo, hi, colormap)
     write_image(path, rgb)

@@ -28,7 +28,16 @@ from ..checks import (
 from ..stripes import stripes
 from .geometry import valid_depth
 
-__all__ = ["COLORMAPS", "colorize_depth", "colorbar_image", "depth_with_colorbar", "overhead_image"]
+__all__ = [
+    "COLORMAPS",
+    "colorize_depth",
+    "depth_levels",
+    "paint_levels",
+    "colormap_palette",
+    "colorbar_image",
+    "depth_with_colorbar",
+    "overhead_image",
+]
 
 _CV_COLORMAPS: dict[str, int | None] = {
     "turbo": cv2.COLORMAP_TURBO,
@@ -117,29 +126,57 @@ def colorize_depth(
     >>> rgb[0, 1].tolist(), (lo, hi)
     ([0, 0, 0], (500.0, 1500.0))
     """
-    d = check_depth(depth_mm)
+    _colormap_lut(colormap)  # checked before the work
+    check_rgb(invalid_rgb, "invalid_rgb")
+    levels, valid, lo, hi = depth_levels(depth_mm, vmin_mm=vmin_mm, vmax_mm=vmax_mm)
+    return paint_levels(levels, valid, colormap, invalid_rgb), lo, hi
+
+
+def paint_levels(
+    levels: np.ndarray,
+    valid: np.ndarray,
+    colormap: str = "turbo",
+    invalid_rgb: tuple[int, int, int] = (0, 0, 0),
+) -> np.ndarray:
+    """The RGB picture of :func:`depth_levels`' output: each known pixel its level's colour, the
+    others ``invalid_rgb``."""
     lut = _colormap_lut(colormap)
     invalid = check_rgb(invalid_rgb, "invalid_rgb")
-    valid = valid_depth(d)
-    need_auto = vmin_mm is None or vmax_mm is None
-    lo, hi = _resolve_range(d[valid] if need_auto else d[:0], vmin_mm, vmax_mm)
-    if d.size == 0:
-        return np.zeros((*d.shape, 3), np.uint8), lo, hi
-    levels = np.zeros(d.shape, dtype=np.uint8)
-    if math.isfinite(lo) and math.isfinite(hi):
-        with np.errstate(invalid="ignore"):
-            for rows in stripes(d.shape[0]) if d.ndim == 2 else [slice(None)]:
-                levels[rows] = _levels(d[rows], lo, hi)
+    if levels.size == 0:
+        return np.zeros((*levels.shape, 3), np.uint8)
     # OpenCV's table lookup (6x NumPy's gather at 3 MP); the unknown pixels painted after.
     flat = levels.reshape(-1, 1) if levels.ndim != 2 else levels
     rgb = cv2.applyColorMap(flat, np.ascontiguousarray(lut, np.uint8).reshape(256, 1, 3))
-    rgb = rgb.reshape(*d.shape, 3)
-    unknown = (~valid).view(np.uint8).reshape(d.shape[0], -1)  # 0/1: a mask for OpenCV
+    rgb = rgb.reshape(*levels.shape, 3)
+    unknown = (~valid).view(np.uint8).reshape(levels.shape[0], -1)  # 0/1: a mask for OpenCV
     if unknown.any():  # masked: zeroed, then given the colour (NumPy's masked assignment: 10x)
         img = rgb.reshape(unknown.shape[0], unknown.shape[1], 3)
         cv2.subtract(img, img, dst=img, mask=unknown)
         cv2.add(img, (*(float(c) for c in invalid), 0.0), dst=img, mask=unknown)
-    return rgb, lo, hi
+    return rgb
+
+
+def depth_levels(
+    depth_mm: np.ndarray, *, vmin_mm: float | None = None, vmax_mm: float | None = None
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """What :func:`colorize_depth` paints: each pixel's colormap index (uint8, 0 where unknown),
+    the known pixels (bool), and the range used (see there)."""
+    d = check_depth(depth_mm)
+    valid = valid_depth(d)
+    need_auto = vmin_mm is None or vmax_mm is None
+    lo, hi = _resolve_range(d[valid] if need_auto else d[:0], vmin_mm, vmax_mm)
+    levels = np.zeros(d.shape, dtype=np.uint8)
+    if d.size and math.isfinite(lo) and math.isfinite(hi):
+        with np.errstate(invalid="ignore"):
+            for rows in stripes(d.shape[0]) if d.ndim == 2 else [slice(None)]:
+                levels[rows] = _levels(d[rows], lo, hi)
+    return levels, valid, lo, hi
+
+
+def colormap_palette(colormap: str = "turbo") -> np.ndarray:
+    """The 256×3 uint8 RGB table of a colormap (one of :data:`COLORMAPS`), index 0 the near end:
+    :func:`colorize_depth`'s colours, as an indexed PNG's palette."""
+    return _colormap_lut(colormap)
 
 
 def _resolve_range(
