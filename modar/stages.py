@@ -382,22 +382,26 @@ def push_pull(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 def _weighted_median(
     index: np.ndarray, valid: np.ndarray, guide: np.ndarray, radius: int, sigma: float
 ) -> np.ndarray:
-    """Colour-weighted median of the valid pixels (push-pull where none is in reach)."""
+    """Colour-weighted median of the valid pixels (push-pull where none is in reach).
+
+    The indices go in as 256 levels over their range: OpenCV's filter bins float values into 256
+    levels anyway, and given the levels it skips that step (the 3 MP pcb: the filter 86 -> 69 ms,
+    fill_median 108 -> 95 ms in one A/B; the public suite's scores the same to ±0.002)."""
     # OpenCV clusters a colour guide's colours from a random start: a fixed seed makes the map
     # the same every run (a cache, and a test, must see the same map twice).
     cv2.setRNGSeed(0)
-    src = measured_only(index, valid, 0.0)
+    mask = valid.astype(np.uint8)
+    lo, hi, _, _ = cv2.minMaxLoc(np.asarray(index, np.float32), mask=mask)
+    scale = 255.0 / (hi - lo) if hi > lo else 1.0
+    levels = cv2.convertScaleAbs(np.asarray(index, np.float32), alpha=scale, beta=-lo * scale)
+    src = cv2.copyTo(levels, mask, np.zeros(levels.shape, np.uint8))
     med = cv2.ximgproc.weightedMedianFilter(
-        guide,
-        src,
-        radius,
-        sigma=float(sigma),
-        weightType=cv2.ximgproc.WMF_EXP,
-        mask=valid.astype(np.uint8),
+        guide, src, radius, sigma=float(sigma), weightType=cv2.ximgproc.WMF_EXP, mask=mask
     )
+    med = med.astype(np.float32) * np.float32(1.0 / scale) + np.float32(lo)
     size = 2 * radius + 1
     reach = cv2.boxFilter(valid.astype(np.float32), -1, (size, size), normalize=False) > 0.5
-    return med.astype(np.float32) if reach.all() else push_pull(med, reach)
+    return med if reach.all() else push_pull(med, reach)
 
 
 def fill_factor(shape: tuple[int, int], downscale: int, max_grid_px: int | None = None) -> int:
