@@ -248,6 +248,10 @@ def write_depth_color_png(
 ) -> tuple[float, float]:
     """Write a colour-mapped picture of a depth map (see :func:`colorize_depth`) as a PNG.
 
+    The file decodes to :func:`colorize_depth`'s pixels. With every pixel known and no colour
+    bar it is an indexed PNG (the colormap as its palette, a third of the RGB file's bytes);
+    otherwise RGB.
+
     Parameters
     ----------
     path : path-like
