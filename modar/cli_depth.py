@@ -311,6 +311,12 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--fill-radius", type=int, help="reach of the colour-weighted median, pixels")
     g.add_argument(
+        "--surface",
+        type=int,
+        metavar="PX",
+        help="local surface fit of the dense map over PX×PX pixels (odd; 0 = off)",
+    )
+    g.add_argument(
         "--register", dest="registration", choices=list(REGISTRATIONS), help="frame registration"
     )
     out = g.add_mutually_exclusive_group()
@@ -343,6 +349,7 @@ _METHOD_OPTIONS = {
     "min_peak_db": "select__min_peak_db",
     "fill": "fill__kind",
     "fill_radius": "fill__radius_px",
+    "surface": "surface__size_px",
 }
 
 

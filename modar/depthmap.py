@@ -9,6 +9,7 @@ import numpy as np
 
 from .stages import CoarseFill, FillConfig, Peak, fill_to_full, measured_only
 from .stripes import each_stripe
+from .surface import SurfaceConfig, smooth_surface
 from .sweep import FocusState
 
 __all__ = ["DepthResult", "index_to_mm", "peak_mm", "depth_maps"]
@@ -52,15 +53,20 @@ def depth_maps(
     coarse: CoarseFill,
     peak_distances_mm: np.ndarray,
     config: FillConfig,
+    surface: SurfaceConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The fill's plane index, the depth map and the measured pixels' map (mm) at full resolution:
-    what ``index_to_mm`` of the fill's map and of the measured peak give, converting only the
-    coarse median (:func:`~modar.stages.fill_to_full`) — the conversion is pointwise, so the same
-    choice of the same values gives the same map. Without a fill (or nothing to fill from) the
-    depth map is the measured pixels' map: one array for both."""
+    """The fill's plane index, the depth map and the measured pixels' map (mm) at full resolution.
+    Without a surface fit: what ``index_to_mm`` of the fill's map and of the measured peak give,
+    converting only the coarse median (:func:`~modar.stages.fill_to_full`) — the conversion is
+    pointwise, so the same choice of the same values gives the same map. With one
+    (:mod:`modar.surface`) the fitted map is converted whole. Without a fill (or nothing to fill
+    from) the depth map is the measured pixels' map: one array for both."""
     sparse = measured_only(peak_distances_mm, valid)
     if coarse.median is None:
         return fill_to_full(coarse, peak.index, valid, config)[0], sparse, sparse
+    if surface is not None and surface.enabled:
+        index = smooth_surface(fill_to_full(coarse, peak.index, valid, config)[0], surface)
+        return index, index_to_mm(index, state.distances_mm), sparse
     coarse_mm = index_to_mm(coarse.median, state.distances_mm)
     index, depth = fill_to_full(coarse, peak.index, valid, config, (coarse_mm, peak_distances_mm))
     return index, depth, sparse

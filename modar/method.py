@@ -1,6 +1,6 @@
 """A depth-from-focus method: the focus measure (streaming) and the post-sweep stages' configs.
 
-A :class:`Method` is four frozen, hashable configs — one per stage — whose fields carry their
+A :class:`Method` is five frozen, hashable configs — one per stage — whose fields carry their
 units; :data:`PRESETS` names three: ``thesis`` (Algorithm 1 exactly: |LoG|, the winning plane, the
 gray-level floor), ``default`` (the method chosen on the public development suite:
 ``tests/benchmarks/RESULTS-public.md``) and ``fast`` (the cheapest sub-plane method).
@@ -19,6 +19,7 @@ import numpy as np
 
 from .focus import LaplacianEnergy, LoG, gaussian_ksize, noise_sigma, to_gray
 from .stages import FillConfig, PeakConfig, SelectConfig
+from .surface import SurfaceConfig
 
 __all__ = [
     "MeasureConfig",
@@ -81,13 +82,14 @@ class MeasureConfig:
 
 @dataclass(frozen=True)
 class Method:
-    """A depth-from-focus method: the measure (streaming) and the three post-sweep stages."""
+    """A depth-from-focus method: the measure (streaming) and the four post-sweep stages."""
 
     name: str = "custom"
     measure: MeasureConfig = MeasureConfig()
     peak: PeakConfig = PeakConfig()
     select: SelectConfig = SelectConfig()
     fill: FillConfig = FillConfig()
+    surface: SurfaceConfig = SurfaceConfig()
 
     def replace(self, **changes: Any) -> Method:
         """A copy; ``stage__field=value`` changes one field of one stage (``peak__model="gauss3"``)."""
@@ -113,6 +115,7 @@ PRESETS: dict[str, Method] = {
         PeakConfig("none"),
         SelectConfig(min_response=1.0),
         FillConfig("none"),
+        SurfaceConfig(0),
     ),
     "default": Method("default"),
     "fast": Method(
@@ -121,6 +124,7 @@ PRESETS: dict[str, Method] = {
         PeakConfig("gauss3"),
         SelectConfig(),
         FillConfig("none"),
+        SurfaceConfig(0),
     ),
 }
 

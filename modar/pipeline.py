@@ -6,11 +6,12 @@
 4. peak and threshold — the winning plane (the thesis) or the focus curve's sub-plane peak, and
    the pixels whose peak counts as measured;
 5. plane index → focus setting → distance in focus (mm);
-6. depth map (the point cloud follows in :mod:`modar.cloud`).
+6. depth map: the dense one filled, then fitted where it is one smooth surface (the point
+   cloud follows in :mod:`modar.cloud`).
 
 The CLI, the viewer and the benchmarks all run these two functions; the post-sweep stages go
 through one :class:`~modar.memo.Memo`, so a viewer that moves one slider reruns only what depends
-on it. A :class:`~modar.method.Method` is four frozen configs; ``PRESETS`` names three.
+on it. A :class:`~modar.method.Method` is five frozen configs; ``PRESETS`` names three.
 """
 
 from __future__ import annotations
@@ -144,10 +145,10 @@ def refine(
         _release(state, "sum", "best", "index")  # the fill reads the composite only
     coarse = memo.run(fill_median, state, peak, valid, m.fill)
     # 5. index → setting → distance: the peak's once per peak (a threshold does not change it),
-    # the fill's on its coarse grid; 6. the depth maps, chosen from them pixel by pixel.
+    # the fill's on its coarse grid, or the surface fit's map whole; 6. the depth maps.
     distances = memo.run(peak_mm, state, peak, ())
     t0 = time.perf_counter()
-    index, depth, sparse = depth_maps(state, peak, valid, coarse, distances, m.fill)
+    index, depth, sparse = depth_maps(state, peak, valid, coarse, distances, m.fill, m.surface)
     to_full_s = time.perf_counter() - t0
     timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select")}
     timings["fill_s"] = memo.timings_s.get("fill_median", 0.0) + to_full_s

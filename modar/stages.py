@@ -4,10 +4,11 @@ Every config is a frozen, hashable dataclass whose fields carry their units, so 
 the config (and by the keys of the stage's inputs: :class:`modar.memo.Memo`) can never serve a
 result computed under other settings. The line, for the default method::
 
-    FocusState ──► fit_peak ──► select ──► fill_median ──► (index → distance and
-                  sub-plane     reliable    colour-weighted     fill_to_full: modar.depthmap)
-                  index         pixels      median of the reliable neighbours on a coarser
-                                            grid, holes filled coarse to fine
+    FocusState ──► fit_peak ──► select ──► fill_median ──► (fill_to_full, the surface fit
+                  sub-plane     reliable    colour-weighted     of modar.surface and index →
+                  index         pixels      median of the       distance: modar.depthmap)
+                                            reliable neighbours on a coarser grid, holes
+                                            filled coarse to fine
 
 Depth stays in *plane index* (0 = the nearest plane, fractional between planes) until the very
 end: the peak model is fitted on the sampled planes, and every threshold reads in plane spacings.

@@ -20,6 +20,7 @@ from modar.stages import (
     response_floor,
     select,
 )
+from modar.surface import SurfaceConfig
 from modar.sweep import (
     LOG_STEPS,
     CurveSum,
@@ -207,26 +208,27 @@ def test_memo_reruns_only_what_a_change_reaches_and_never_serves_a_stale_result(
     np.testing.assert_array_equal(again.depth_mm, first.depth_mm)
 
 
-@pytest.mark.parametrize("preset", ["default", "thesis"])
-def test_a_threshold_change_converts_no_full_map_to_mm(request, preset: str) -> None:
+@pytest.mark.parametrize("preset", ["default", "default without the surface fit", "thesis"])
+def test_a_threshold_change_converts_only_the_map_it_changes_to_mm(request, preset: str) -> None:
     """The peak's index → mm does not depend on the threshold: it is converted once per peak fit
-    (the memo's), and a threshold change converts only the fill's coarse median — the same maps."""
+    (the memo's). A threshold change converts the fill's coarse median only — or, with the
+    surface fit, which moves the pixels it fits, the fitted map once — and gives the same maps."""
     frames, distances = _stack(sharp_at=4, n=9, size=64)
-    state = sweep(frames, distances, preset)
+    method = PRESETS[preset.split()[0]]
+    if "without" in preset:
+        method = method.replace(surface=SurfaceConfig(0))
+    state = sweep(frames, distances, method)
     memo = Memo()
-    first = refine(state, preset, memo=memo)
-    if preset == "default":  # a threshold that rejects about half of the pixels
-        other = PRESETS[preset].replace(select__min_peak_db=float(np.median(first.peak_db)))
+    first = refine(state, method, memo=memo)
+    if method.fill.kind != "none":  # a threshold that rejects about half of the pixels
+        other = method.replace(select__min_peak_db=float(np.median(first.peak_db)))
     else:
-        other = PRESETS[preset].replace(select__min_response=float(np.median(state.best)))
+        other = method.replace(select__min_response=float(np.median(state.best)))
     shapes = request.getfixturevalue("mm_conversions")  # from now on
     r = refine(state, other, memo=memo)
-    assert (
-        64,
-        64,
-    ) not in shapes  # the old refine converted two full maps: the depth and the peak's
-    assert len(shapes) == (1 if preset == "default" else 0)  # the coarse median (the thesis: none)
-    fresh = refine(sweep(frames, distances, preset), other)
+    want = {"default": [(64, 64)], "default without the surface fit": [(32, 32)], "thesis": []}
+    assert shapes == want[preset]  # never the peak's map again
+    fresh = refine(sweep(frames, distances, method), other)
     for name in ("depth_mm", "sparse_mm", "index", "valid"):
         np.testing.assert_array_equal(getattr(r, name), getattr(fresh, name))
     assert 0 < r.valid.mean() < 1

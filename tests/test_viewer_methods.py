@@ -425,9 +425,9 @@ def test_marking_the_rejected_pixels_leaves_the_result_and_the_exports_alone(eng
     np.testing.assert_array_equal(plain.cloud_points_m, marked.cloud_points_m)
 
 
-def test_a_threshold_change_in_the_viewer_converts_no_full_map_to_mm(engine, request):
+def test_a_threshold_change_in_the_viewer_converts_only_the_fitted_map_to_mm(engine, request):
     """The peak's distances are the memo's, once per peak fit: a threshold change converts only
-    the fill's coarse median, and the maps shown are still index_to_mm of the fill and the peak."""
+    the surface-fitted map, once, and the maps shown are index_to_mm of that map and the peak."""
     import modar.depthmap
     import modar.pipeline
 
@@ -436,7 +436,7 @@ def test_a_threshold_change_in_the_viewer_converts_no_full_map_to_mm(engine, req
     shapes = request.getfixturevalue("mm_conversions")  # from now on
     settle(engine, threshold=1.0)
     r = engine.view.result
-    assert 0 < r.measured_rate < 1 and shapes and (120, 160) not in shapes
+    assert 0 < r.measured_rate < 1 and shapes == [(120, 160)]
     peak = engine.memo.run(modar.pipeline.fit_peak, engine.view.state, r.method.peak)
     d = r.distances_mm
     np.testing.assert_array_equal(r.depth_mm, original(r.index, d))
