@@ -14,7 +14,9 @@ frame the map is continued by odd reflection (``2·z(edge) − z(mirror)``), whi
 reproduces exactly, so a slope keeps its value at the border.
 
 Chosen on the public development suite (``tests/benchmarks/RESULTS-ablation.md``, *surface*):
-15 px and 0.5 plane.
+15 px and 0.5 plane. Against no fit: the stone 0.383 -> 0.379 plane (less the truth's constant
+−0.33-plane offset, 0.174 -> 0.151), stone-shipped 0.443 -> 0.437, backgammon 2.483 -> 2.488, the
+pcb card 1.75 -> 1.74; unbounded, the fit takes backgammon to 3.40 (its comb's teeth smoothed away).
 """
 
 from __future__ import annotations

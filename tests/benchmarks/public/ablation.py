@@ -111,6 +111,23 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
         D,
         [(stages, "guide_8bit", _gray_guide)],
     ),
+    "surface: off": (
+        "no surface fit (the median's map as it is)",
+        D.replace(surface__size_px=0),
+        [],
+    ),
+    "surface: 11 px": ("the surface fit over 11 px", D.replace(surface__size_px=11), []),
+    "surface: 21 px": ("the surface fit over 21 px", D.replace(surface__size_px=21), []),
+    "surface: within 1 plane": (
+        "the fit taken within 1 plane of the map (not 0.5)",
+        D.replace(surface__max_change_planes=1.0),
+        [],
+    ),
+    "surface: unbounded": (
+        "the fit taken everywhere (no bound: it smooths across steps)",
+        D.replace(surface__max_change_planes=1e9),
+        [],
+    ),
     "select: peak ≥ 3 dB": (
         "pixels below 3 dB over their curve's mean refilled",
         D.replace(select__min_peak_db=3.0),
@@ -123,6 +140,11 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
 #: (MAE in planes, stone / backgammon, and the pcb card's plane RMS; the stone of these early runs
 #: was laid out at 500² where marked, the default of the time in brackets).
 DROPPED = [
+    "The surface fit (modar.surface) as a full quadratic (6 terms, solved per pixel) instead of the "
+    "separable biquadratic, 11 px, within 0.5 plane: stone 0.378 / backgammon 2.485 / stone-shipped "
+    "0.436 / pcb card 1.737 against 0.377 / 2.487 / 0.436 / 1.736, at many times the cost: dropped. "
+    "Re-weighted by each pixel's residual to a first fit (IRLS, τ 0.5 / 1 plane) instead of the bound: "
+    "backgammon 2.483 -> 2.58–3.08 (the comb's teeth smoothed into the far plane): dropped.",
     "Cost-volume filtering (Hosni et al. 2013): the energy volume filtered slice by slice with a guided "
     "filter guided by the composite, r 2–8 px, eps 25–2500: stone (500²) 0.506–0.986, backgammon 3.65–5.98 "
     "(unfiltered 0.517 / 3.77). Self-guided per frame: 0.597–0.960 / 3.99–5.22.",
