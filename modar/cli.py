@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -270,15 +270,8 @@ def _add_info_parser(sub: Any, name: str, *, alias: bool = False) -> None:
     i.set_defaults(func=cmd_info)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _add_depth_parser(sub: Any) -> None:
     from .cloud import COLORMAPS
-
-    p = argparse.ArgumentParser(
-        prog="modar", description="MODAR — depth from focus with a focus-tunable lens."
-    )
-    p.add_argument("--version", action="version", version=f"modar {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
 
     limits = _inputs_parent()
     d = sub.add_parser(
@@ -369,6 +362,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_method_arguments(d)
     d.set_defaults(func=cmd_depth, output_kind=None)
 
+
+def _add_simulate_parser(sub: Any) -> None:
     from .simulate.registry import scene_names
 
     simulate_scenes = scene_names()
@@ -422,6 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
 
+
+def _add_dof_parser(sub: Any) -> None:
     f = sub.add_parser(
         "dof",
         help="depth-of-field table (thesis Eq. 2)",
@@ -465,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", action="store_true", help="print JSON")
     f.set_defaults(func=cmd_dof)
 
+
+def _add_stack_parser(sub: Any) -> None:
     st = sub.add_parser(
         "stack",
         help="stack tools: write a stack.json for a folder of images, describe a stack",
@@ -515,6 +514,8 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--force", action="store_true", help="replace an existing stack.json")
     si.set_defaults(func=cmd_stack_init)
 
+
+def _add_mesh_parser(sub: Any) -> None:
     m = sub.add_parser(
         "mesh",
         help="triangle mesh of a depth map (PLY, OBJ or GLB)",
@@ -589,24 +590,58 @@ def build_parser() -> argparse.ArgumentParser:
     add_method_arguments(m)
     m.set_defaults(func=cmd_mesh, output_kind=None)
 
+
+def _add_info_alias(sub: Any) -> None:
     # `modar info` predates the stack group; kept as an alias of `modar stack info`.
     _add_info_parser(sub, "info", alias=True)
 
+
+def _add_hardware_parsers(sub: Any) -> None:
     # Hardware: capture, lens, calibrate (drivers import their libraries lazily).
-    from .hardware.cli import register as register_hardware
+    from .hardware.cli import register
 
-    register_hardware(sub)
+    register(sub)
 
+
+def _add_tool_parsers(sub: Any) -> None:
     # Depth-method tools: plan, experiment, bench.
-    from .commands import register as register_depth_tools
+    from .commands import register
 
-    register_depth_tools(sub)
+    register(sub)
+
+
+#: Each top-level command → the function that adds its parser, in ``modar --help``'s order. A
+#: command's own run builds its parser alone (``build_parser(command)``): ``modar depth`` does not
+#: import the hardware drivers or build twenty parsers it will not read (~25 ms a run).
+COMMANDS: dict[str, Callable[[Any], None]] = {
+    "depth": _add_depth_parser,
+    "simulate": _add_simulate_parser,
+    "dof": _add_dof_parser,
+    "stack": _add_stack_parser,
+    "mesh": _add_mesh_parser,
+    "info": _add_info_alias,
+    **dict.fromkeys(("capture", "lens", "calibrate"), _add_hardware_parsers),
+    **dict.fromkeys(("plan", "experiment", "bench"), _add_tool_parsers),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """``modar``'s parser: every command's, or ``command``'s alone (with its group's)."""
+    p = argparse.ArgumentParser(
+        prog="modar", description="MODAR — depth from focus with a focus-tunable lens."
+    )
+    p.add_argument("--version", action="version", version=f"modar {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    adders = [COMMANDS[command]] if command in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
+    for add in adders:
+        add(sub)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     args.argv_for_meta = argv[1:]
     try:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import secrets
 import shutil
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -34,6 +33,13 @@ try:  # POSIX; elsewhere the swap still works, unlocked
     import fcntl
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
+
+
+def _token() -> str:
+    """Eight random hex digits for a staging name (``os.urandom``: the ``secrets`` module's
+    source, without the 7 ms its import costs every command)."""
+    return os.urandom(4).hex()
+
 
 __all__ = ["OutputError", "OutputSet", "check_target", "output_folder_rule", "locked_folder"]
 
@@ -197,7 +203,7 @@ class OutputSet:
         try:
             self._lock.enter_context(locked_folder(parent))
             clean_leftovers(self.target)
-            name = f".{self.target.name}.modar-new-{os.getpid()}-{secrets.token_hex(4)}"
+            name = f".{self.target.name}.modar-new-{os.getpid()}-{_token()}"
             self.staging = parent / name
             self.staging.mkdir()
             os.chmod(self.staging, 0o777 & ~_umask())
@@ -224,7 +230,7 @@ class OutputSet:
         self.check()  # again, under the lock: the folder may have changed while we computed
         t = self.target
         if t.is_dir():
-            old = t.parent / f".{t.name}.modar-old-{os.getpid()}-{secrets.token_hex(4)}"
+            old = t.parent / f".{t.name}.modar-old-{os.getpid()}-{_token()}"
             os.replace(t, old)
             os.replace(self.staging, t)
             shutil.rmtree(old, ignore_errors=True)

@@ -83,3 +83,24 @@ def test_help_has_no_markup_and_every_option_says_what_it_does(command):
 )
 def test_every_subcommand_is_described(command):
     assert PARSERS[command].description, f"`{command} --help` does not say what the command does"
+
+
+def _commands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def test_a_command_builds_its_own_parser_alone_and_the_same_one() -> None:
+    """``build_parser(command)`` (what ``main`` builds for a run) holds that command's parser (and
+    its group's), option for option the one of the full parser; the table names every command."""
+    from modar.cli import COMMANDS
+
+    full = _commands(build_parser())
+    assert list(full) == list(COMMANDS)
+    for name in COMMANDS:
+        alone = _commands(build_parser(name))
+        assert name in alone and len(alone) <= 3
+        assert alone[name].format_help() == full[name].format_help()
+    argv = ["depth", "my_stack", "-o", "out", "--surface", "9", "--method", "fast"]
+    assert vars(build_parser("depth").parse_args(argv)) == vars(build_parser().parse_args(argv))
+    assert len(_commands(build_parser("no-such-command"))) == len(COMMANDS)  # the error lists all
