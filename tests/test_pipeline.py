@@ -757,3 +757,19 @@ def test_a_registered_stack_decodes_each_frame_once(monkeypatch) -> None:
     result, reg = depth_from_stack(stack, "default")
     assert reg is not None and sorted(calls) == list(range(len(stack)))
     assert result.method.measure.sigma_px > 0  # resolved for the frames' noise, as recorded
+
+
+@pytest.mark.parametrize("n", [2, 7, 44, 300])
+def test_index_to_mm_reads_its_tables_alike_by_lut_and_by_take(n: int) -> None:
+    """A map's rows read the interval tables by OpenCV's LUT (up to 256 planes), a flat array by
+    NumPy's take: the same floats, bit for bit, for indices between, on, beyond the planes, NaN
+    and ±inf."""
+    rng = np.random.default_rng(n)
+    d = np.sort(rng.uniform(150.0, 2000.0, n))
+    distances = d if n % 2 else d[::-1].copy()  # near to far and far to near
+    x = rng.uniform(-2.0, n + 1.0, (37, 53)).astype(np.float32)
+    x[rng.random(x.shape) < 0.2] = rng.integers(0, n, 1)[0]  # on a plane
+    x[0, :6] = [np.nan, np.inf, -np.inf, n - 1, 0, n - 0.5]
+    by_lut = index_to_mm(x, distances)
+    by_take = index_to_mm(x.ravel(), distances).reshape(x.shape)
+    np.testing.assert_array_equal(by_lut.view(np.uint32), by_take.view(np.uint32))
