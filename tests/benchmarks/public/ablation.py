@@ -140,6 +140,14 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
 #: (MAE in planes, stone / backgammon, and the pcb card's plane RMS; the stone of these early runs
 #: was laid out at 500² where marked, the default of the time in brackets).
 DROPPED = [
+    "Rejecting pixels under k × the floor of their winning frame (the q-th percentile of that frame's "
+    "energy over the image, every 4th pixel), then the same fill and surface fit. In the pcb card's "
+    "bars the defocused frames carry the camera's grain (median RMS Laplacian 2.0–3.0 gray levels in "
+    "frames 0–5) and the card's own frame 2.7–2.8 away from the bar edges: the interiors have no "
+    "focus signal. q 10 / 30 / 50, k 2–16: the card 1.737 -> 1.51 (q 50, k 8; 52 % measured) and "
+    "0.73 (q 50, k 16; 33 %), but backgammon 2.488 -> 4.05 / 4.18; where backgammon holds (q 10, "
+    "k ≤ 4; q 30, k 2) the card stays at 1.74–1.76. The stone keeps 0.376–0.380 down to 31 % "
+    "measured. Dropped.",
     "The surface fit (modar.surface) as a full quadratic (6 terms, solved per pixel) instead of the "
     "separable biquadratic, 11 px, within 0.5 plane: stone 0.378 / backgammon 2.485 / stone-shipped "
     "0.436 / pcb card 1.737 against 0.377 / 2.487 / 0.436 / 1.736, at many times the cost: dropped. "
