@@ -25,6 +25,7 @@ from ..checks import (
     check_rgb,
     shape_str,
 )
+from ..quantiles import percentiles
 from ..stripes import stripes
 from .geometry import valid_depth
 
@@ -179,22 +180,6 @@ def colormap_palette(colormap: str = "turbo") -> np.ndarray:
     return _colormap_lut(colormap)
 
 
-def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
-    """NumPy's default (linear) percentiles of a 1-D array, reordering it in place: one partition
-    at the samples they need. (``np.percentile`` does the same partition, but its first call
-    imports ``numpy.ma``: 11 ms of every ``modar depth``.)"""
-    n = values.size
-    pos = [q / 100.0 * (n - 1) for q in qs]
-    kth = sorted({min(int(p) + d, n - 1) for p in pos for d in (0, 1)})
-    values.partition(kth)
-    out = []
-    for p in pos:
-        i = int(p)
-        a, b = float(values[i]), float(values[min(i + 1, n - 1)])
-        out.append(a + (b - a) * (p - i))
-    return out
-
-
 def _resolve_range(
     values: np.ndarray, vmin: float | None, vmax: float | None
 ) -> tuple[float, float]:
@@ -203,7 +188,7 @@ def _resolve_range(
     if lo is None or hi is None:
         if values.size:
             # ``values`` is the caller's copy of the known depths: reordered in place, not copied again.
-            p1, p99 = _percentiles(values, (1.0, 99.0))
+            p1, p99 = percentiles(values, (1.0, 99.0))
         else:
             p1 = p99 = float("nan")
         lo = p1 if lo is None else lo
@@ -466,7 +451,7 @@ def overhead_image(
     )  # percentiles need not see every point
     qx = qz = None
     if (xr is None or zr is None) and sample.shape[0]:
-        qx, qz = (_percentiles(sample[:, c].copy(), (1.0, 99.0)) for c in (0, 2))
+        qx, qz = (percentiles(sample[:, c].copy(), (1.0, 99.0)) for c in (0, 2))
     if xr is None:
         half = 0.0
         if qx is not None:
