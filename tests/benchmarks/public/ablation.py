@@ -140,6 +140,12 @@ VARIANTS: dict[str, tuple[str, Any, list[tuple[Any, str, Any]]]] = {
 #: (MAE in planes, stone / backgammon, and the pcb card's plane RMS; the stone of these early runs
 #: was laid out at 500² where marked, the default of the time in brackets).
 DROPPED = [
+    "Measured only where the composite has an edge (|∇(G_s ∗ luma)| ≥ τ gray levels a pixel, s 1 / 2 "
+    "px, τ 0.5–8), then the same fill and surface fit: the pcb card 1.737 -> 1.74–1.80, and 1.66 / "
+    "1.17 only at 28 / 14 % measured, where the stone goes 0.379 -> 0.88 / 3.79 and backgammon "
+    "2.488 -> 12.4 / 12.9; at τ 0.5, s 1 backgammon already 2.534. The renders' surfaces have "
+    "gradients under a gray level a pixel, and on the card even the bar edges' own peaks are right "
+    "for only two thirds of them (67 % within half a plane of the card's frame). Dropped.",
     "Rejecting pixels under k × the floor of their winning frame (the q-th percentile of that frame's "
     "energy over the image, every 4th pixel), then the same fill and surface fit. In the pcb card's "
     "bars the defocused frames carry the camera's grain (median RMS Laplacian 2.0–3.0 gray levels in "
