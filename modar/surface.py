@@ -6,7 +6,8 @@ and the measured pixels it keeps carry their own peak-fit noise. Over each pixel
 ``size_px``² neighbourhood a least-squares biquadratic ``z ≈ Σ c_ab u^a v^b`` (a, b ≤ 2) is fitted
 and its value at the centre taken — where it lies within ``max_change_planes`` of the map. Where
 it does not, the neighbourhood is not one smooth surface (a step, a thin structure in front of a
-far plane) and the pixel keeps its value: the fit never moves an edge.
+far plane) and the pixel keeps its value: a step stays where it is, and no pixel moves by more
+than the bound (beside a step the fit's ringing can stay under it).
 
 With uniform weights the centre value of that fit is a fixed separable filter (the 2-D
 Savitzky–Golay smoother: Savitzky & Golay 1964), two 1-D passes of ``size_px`` taps. Outside the
