@@ -513,3 +513,20 @@ def test_the_live_caption_says_what_a_focus_beyond_infinity_means(viewer):
     )
     far = dataclasses.replace(frame, focus_distance_mm=28_700.0)
     assert "in focus at **28.7 m**" in live_caption(View(live_frame=far, source=info))
+
+
+def test_the_surface_fit_dropdown_sets_the_fit_and_a_method_switch_says_it_reset_it(viewer):
+    server, gui, engine = viewer
+    assert gui.surface.value == "15 px" and engine.view.result.method.surface.size_px == 15
+    fitted = engine.view.result.index.copy()
+    change(engine, gui.surface, "off")
+    r = engine.view.result
+    assert engine.params.surface_px == 0 and r.method.surface.size_px == 0
+    assert r.method.name == "default*" and not np.array_equal(r.index, fitted)
+    change(engine, gui.surface, "21 px")
+    assert engine.view.result.method.surface.size_px == 21
+    change(engine, gui.method, "thesis")  # no fill, no fit: the control follows the preset
+    assert gui.surface.value == "off" and engine.params.surface_px == 0
+    assert "surface fit 21 px → off (the preset's)" in gui.notices[-1][2]
+    change(engine, gui.method, "default")
+    assert gui.surface.value == "15 px" and engine.view.result.method.surface.size_px == 15

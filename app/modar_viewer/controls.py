@@ -15,7 +15,7 @@ from modar.method import MEASURE_KINDS, PRESETS
 from modar.stages import FILL_KINDS, PEAK_MODELS
 
 from . import compute
-from .params import OUTPUTS, Params, measure_controls
+from .params import OUTPUTS, SURFACE_CHOICES, Params, measure_controls, surface_label
 from .texts import method_caption
 
 
@@ -108,6 +108,13 @@ def method_folder(g: Any, gui: Any, p: Params) -> None:
             FILL_KINDS,
             initial_value=p.fill,
             hint="How unmeasured pixels are filled (none: they stay empty)",
+        )
+        g.surface = gui.add_dropdown(
+            "Surface fit",
+            tuple(SURFACE_CHOICES),
+            initial_value=surface_label(p.surface_px),
+            hint="A local biquadratic over the filled map, taken where it stays within half a plane "
+            "of it (never across a step; off: the fill's map as it is)",
         )
         g.output = gui.add_dropdown(
             "Cloud / export uses",

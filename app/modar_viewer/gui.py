@@ -26,7 +26,7 @@ import viser.uplot
 from . import compute, controls
 from .engine import Engine
 from .files import DataDir, files_allowed
-from .params import MEASURE_CONTROLS, View, measure_controls
+from .params import MEASURE_CONTROLS, SURFACE_CHOICES, View, measure_controls, surface_label
 from .texts import (  # noqa: F401 (_curve_title re-exported)
     _curve_title,
     about_markdown,
@@ -178,6 +178,7 @@ class ViewerGui:
             g(r(self.threshold, lambda _: e.set(threshold=float(self.threshold.value))))
         )
         self.fill.on_update(g(lambda _: e.set(fill=self.fill.value)))
+        self.surface.on_update(g(lambda _: e.set(surface_px=SURFACE_CHOICES[self.surface.value])))
         self.output.on_update(g(lambda _: e.set(output=self.output.value)))
         self.mark_rejected.on_update(
             g(lambda _: e.set(mark_rejected=bool(self.mark_rejected.value)))
@@ -362,6 +363,8 @@ class ViewerGui:
         ):
             if handle.value != getattr(p, key):
                 handle.value = getattr(p, key)
+        if self.surface.value != surface_label(p.surface_px):
+            self.surface.value = surface_label(p.surface_px)
 
     def _on_depth_auto(self, _: Any) -> None:
         self.depth_range.disabled = self.depth_auto.value

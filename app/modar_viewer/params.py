@@ -47,12 +47,23 @@ __all__ = [
     "switch_method",
     "switch_measure",
     "COMPARE_METHOD",
+    "SURFACE_CHOICES",
+    "surface_label",
 ]
 
 ColorBy = Literal["image", "depth"]
 
 #: What the cloud, the depth picture and the exports use: the dense (filled) or the measured map.
 OUTPUTS = ("dense", "sparse")
+
+#: The surface fit's control: its label → ``SurfaceConfig.size_px`` (0 = off; 15 px is the default's).
+SURFACE_CHOICES = {"off": 0, "11 px": 11, "15 px": 15, "21 px": 21}
+
+
+def surface_label(size_px: int) -> str:
+    """The control's label of a surface fit's size (a size the control does not list: ``"N px"``)."""
+    return next((k for k, v in SURFACE_CHOICES.items() if v == size_px), f"{size_px} px")
+
 
 #: The preset the viewer opens with.
 DEFAULT_METHOD = "default"
@@ -143,6 +154,7 @@ def method_fields(name: str) -> dict[str, Any]:
         **measure_fields(m.measure.kind, m.name),
         "peak": m.peak.model,
         "fill": m.fill.kind,
+        "surface_px": m.surface.size_px,
     }
 
 
@@ -166,6 +178,7 @@ class Params:
     ]  # LoG: min_response, gray levels; energy: min_peak_db, dB
     peak: str = _DEFAULT["peak"]  # PeakConfig.model
     fill: str = _DEFAULT["fill"]  # FillConfig.kind
+    surface_px: int = _DEFAULT["surface_px"]  # SurfaceConfig.size_px (0 = off)
     output: str = "dense"  # cloud / depth picture / exports: "dense" or "sparse" (OUTPUTS)
     colormap: str = "turbo"
     depth_auto: bool = True
@@ -205,6 +218,7 @@ def method_of(p: Params) -> Method:
         select=select,
         peak=dataclasses.replace(base.peak, model=p.peak),
         fill=dataclasses.replace(base.fill, kind=p.fill),
+        surface=dataclasses.replace(base.surface, size_px=int(p.surface_px)),
     )
     return m if m == base else dataclasses.replace(m, name=base.name + "*")
 
@@ -269,11 +283,13 @@ def switch_method(
     target = method_fields(name)
     changes, tuning, notes = _carry(p, tuning, target, "the preset's")
     base = get_method(p.method)
+    shown = {"surface_px": surface_label}  # how a field's value reads in the note
     reset = [
-        f"{label} {getattr(p, key)} → {target[key]}"
+        f"{label} {shown.get(key, str)(getattr(p, key))} → {shown.get(key, str)(target[key])}"
         for key, label, own in (
             ("peak", "peak model", base.peak.model),
             ("fill", "fill", base.fill.kind),
+            ("surface_px", "surface fit", base.surface.size_px),
         )
         if getattr(p, key) != own and getattr(p, key) != target[key]
     ]

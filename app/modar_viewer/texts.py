@@ -66,9 +66,13 @@ def depth_legend(status: Status) -> str:
 
 
 def method_summary(name: str) -> str:
-    """A preset in a few words: ``"log measure, peak none, fill none"``."""
+    """A preset in a few words: ``"log measure, peak none, fill none"`` (and ``", surface 15 px"``
+    when it fits a surface to a filled map)."""
     m = get_method(name)
-    return f"{m.measure.kind} measure, peak {m.peak.model}, fill {m.fill.kind}"
+    text = f"{m.measure.kind} measure, peak {m.peak.model}, fill {m.fill.kind}"
+    if m.fill.kind != "none" and m.surface.enabled:
+        text += f", surface {m.surface.size_px} px"
+    return text
 
 
 def compare_caption(status: Status) -> str:
