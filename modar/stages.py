@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from .checks import to_uint8
+from .quantiles import percentiles
 from .stripes import STRIPE_ROWS, each_stripe, stripes
 from .sweep import LOG_OFFSET, LOG_STEPS, FocusState, decode_log, encode_log, neighbour_window
 
@@ -288,9 +289,10 @@ def response_floor(state: FocusState, config: SelectConfig) -> float:
     floor = float(config.min_response)
     if config.min_fraction > 0:
         sample = state.best[:: max(1, state.shape[0] // 256), :: max(1, state.shape[1] // 256)]
-        floor = max(
-            floor, config.min_fraction * float(np.percentile(sample, ROBUST_MAX_PERCENTILE))
-        )
+        sample = sample[np.isfinite(sample)]  # a copy: the percentile reorders it
+        if sample.size:
+            top = percentiles(sample, (ROBUST_MAX_PERCENTILE,))[0]
+            floor = max(floor, config.min_fraction * top)
     return floor
 
 

@@ -515,7 +515,7 @@ def overhead_image(
         yi = np.compress(inside, y).astype(np.float64)
         if rgb is None:
             up = -yi
-            lo, hi = (float(v) for v in np.percentile(up, [1.0, 99.0])) if up.size else (0.0, 0.0)
+            lo, hi = percentiles(up.copy(), (1.0, 99.0)) if up.size else (0.0, 0.0)
             pc = np.take(lut, _levels(up, lo, hi), axis=0)
         else:
             pc = np.compress(inside, rgb, axis=0)
