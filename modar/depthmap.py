@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
+from .lut import LUT_SIZE, lookup, lut_tables
 from .stages import CoarseFill, FillConfig, Peak, fill_to_full, measured_only
 from .stripes import each_stripe
 from .surface import SurfaceConfig, smooth_surface
@@ -79,47 +79,32 @@ def _index_to_mm(x: np.ndarray, dpt: np.ndarray, planes_mm: np.ndarray) -> np.nd
     last = dpt.size - 2
     steps = dpt[1:] - dpt[:-1]  # float32, as dpt[i0 + 1] − dpt[i0] pixel by pixel
     i0f = np.floor(x)
-    if dpt.size <= 256 and x.ndim == 2:
-        # Each pixel's interval as uint8, its tables read by OpenCV's LUT (3x NumPy's take) — a
+    tables = lut_tables((steps, dpt, planes_mm))
+    if tables[0].size == LUT_SIZE and x.ndim == 2:
+        # Each pixel's interval as uint8, its tables read by OpenCV's LUT (:mod:`modar.lut`) — a
         # map's rows; other shapes take. NaN picks some interval; its result is NaN anyway.
         np.clip(i0f, np.float32(0), np.float32(last), out=i0f)
         with np.errstate(invalid="ignore"):
             i0 = i0f.astype(np.uint8)
-        tables = _lut_tables(dpt, steps, planes_mm)
-
-        def at(table: int) -> np.ndarray:
-            return cv2.LUT(i0, tables[table])
-
     else:
         # NaN picks plane 0 (fmax ignores NaN).
         i0f = np.fmin(np.fmax(i0f, np.float32(0)), np.float32(last))
         i0 = i0f.astype(np.int32)
 
-        def at(table: int) -> np.ndarray:
-            return np.take((steps, dpt, planes_mm)[table], i0)
-
     frac = x - i0f  # beyond the ends: < 0 or > 1, continuing the end spacings; NaN stays NaN
-    out = at(0)
+    out = lookup(i0, tables[0])
     out *= frac
-    out += at(1)
+    out += lookup(i0, tables[1])
     with np.errstate(divide="ignore", invalid="ignore"):
         mm = np.divide(np.float32(1000.0), out, dtype=np.float32)
         np.copyto(mm, np.float32(np.inf), where=out <= 0)  # beyond the far end: infinitely far
     on_plane = frac == 0  # a plane's own distance exactly, not through a float32 round trip
-    np.copyto(mm, at(2), where=on_plane)
+    np.copyto(mm, lookup(i0, tables[2]), where=on_plane)
     np.copyto(mm, planes_mm[-1], where=x == np.float32(last + 1))  # the last plane (frac 1)
     known = np.isfinite(x)
     if not known.all():  # ±inf in: unknown out, as NaN is
         np.copyto(mm, np.float32(np.nan), where=~known)
     return mm
-
-
-def _lut_tables(dpt: np.ndarray, steps: np.ndarray, planes_mm: np.ndarray) -> np.ndarray:
-    """The interval tables as OpenCV LUTs (256 entries each): steps, diopters, distances."""
-    tables = np.zeros((3, 256), np.float32)
-    for row, values in zip(tables, (steps, dpt, planes_mm)):
-        row[: values.size] = values
-    return tables
 
 
 @dataclass

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from .checks import to_uint8
+from .lut import LUT_SIZE, lookup, lut_tables
 from .quantiles import percentiles
 from .stripes import STRIPE_ROWS, each_stripe, stripes
 from .sweep import LOG_OFFSET, LOG_STEPS, FocusState, decode_log, encode_log, neighbour_window
@@ -131,14 +132,11 @@ def _lobe_solvers(k: int) -> np.ndarray:
 
 @functools.cache
 def _solver_columns(k: int) -> tuple[np.ndarray, ...]:
-    """:func:`_lobe_solvers`' six coefficients, each a contiguous column over the lobe shapes
-    (padded with NaN to 256 rows when they fit an 8-bit shape id, for ``cv2.LUT``): solved and
-    laid out once per ``k``, not per stripe."""
+    """:func:`_lobe_solvers`' six coefficients, each a table over the lobe shapes
+    (:func:`modar.lut.lut_tables`, NaN past the shapes): solved and laid out once per ``k``, not
+    per stripe."""
     solvers = _lobe_solvers(k).reshape(-1, 6)
-    rows = 256 if solvers.shape[0] <= 256 else solvers.shape[0]
-    table = np.full((rows, 6), np.nan, np.float32)
-    table[: solvers.shape[0]] = solvers
-    return tuple(np.ascontiguousarray(table[:, i]) for i in range(6))
+    return lut_tables([solvers[:, i] for i in range(6)], fill=np.nan)
 
 
 def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
@@ -160,13 +158,11 @@ def _log_parabola(codes: np.ndarray, best: np.ndarray) -> np.ndarray:
     (l0, l1, l2), (r0, r1, r2) = sums
     tf = [-(l0 + r0), l1 - r1, -(l2 + r2)]
     # The inverse normal matrix's two rows depend on the lobe's reach alone: six small tables.
-    columns = _solver_columns(k)
-    if (k + 1) ** 2 <= 256:  # an 8-bit shape id
+    if (k + 1) ** 2 <= LUT_SIZE:  # an 8-bit shape id
         shape_id = cv2.add(cv2.multiply(reach[0], k + 1), reach[1])
-        r = [cv2.LUT(shape_id, column) for column in columns]
     else:
-        ids = reach[0].astype(np.intp) * (k + 1) + reach[1]
-        r = [np.take(column, ids) for column in columns]
+        shape_id = reach[0].astype(np.intp) * (k + 1) + reach[1]
+    r = [lookup(shape_id, column) for column in _solver_columns(k)]
     c1 = r[0] * tf[0] + r[1] * tf[1] + r[2] * tf[2]
     c2 = r[3] * tf[0] + r[4] * tf[1] + r[5] * tf[2]
     ok = np.isfinite(c2) & (c2 < 0)
