@@ -30,6 +30,7 @@ __all__ = [
     "to_gray",
     "noise_sigma",
     "gaussian_ksize",
+    "presmoothing_kernel",
     "measure_scale",
     "WINDOWS",
     "window_mean",
@@ -117,6 +118,31 @@ _IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 def gaussian_ksize(sigma: float) -> int:
     """Odd kernel size covering ±3 sigma (at least 3)."""
     return max(3, 2 * int(math.ceil(3.0 * sigma)) + 1)
+
+
+#: The Laplacian energy's pre-smoothing drops the outer taps that together carry less than this
+#: share of its weight (see :func:`presmoothing_kernel`): what its window's ±2.5 sigma leaves out.
+PRESMOOTHING_TAIL = math.erfc(WINDOW_RADIUS_SIGMAS / math.sqrt(2.0))
+
+
+def presmoothing_kernel(sigma: float) -> np.ndarray:
+    """The 1-D Gaussian (float32 column, sum 1) of :class:`LaplacianEnergy`'s pre-smoothing: the
+    fewest taps (at least 3) outside of which the sampled Gaussian has less than
+    :data:`PRESMOOTHING_TAIL` of its weight. The noise-adapted sigmas are small — 0.41 … 0.80 px
+    for 0.8 … 4.4 gray levels of noise (:func:`modar.method.adapt_to_noise`) — where a ±3 sigma
+    kernel spends 5 or 7 taps on weights of 0.3 % and less: 3 taps up to sigma ≈ 0.64, 5 up to
+    ≈ 1.05. At 1456×1088 the 3-tap pass takes 0.5 ms a frame against the 5-tap's 1.2."""
+    if not math.isfinite(sigma) or sigma <= 0:
+        raise ValueError(f"presmoothing_kernel: sigma must be a finite number > 0, got {sigma!r}")
+    radius = int(math.ceil(4.0 * sigma)) + 1
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    g /= g.sum()
+    r = 1
+    while g[: radius - r].sum() * 2.0 >= PRESMOOTHING_TAIL:  # the weight beyond ±r
+        r += 1
+    kept = g[radius - r : radius + r + 1]
+    return (kept / kept.sum()).astype(np.float32).reshape(-1, 1)
 
 
 def check_window(window: str, window_px: int) -> tuple[str, int]:
@@ -302,11 +328,7 @@ class LaplacianEnergy:
         self.window_ksize = max(
             3, 2 * int(math.ceil(WINDOW_RADIUS_SIGMAS * self.window_sigma_px)) + 1
         )
-        self._pre_kernel = (
-            cv2.getGaussianKernel(gaussian_ksize(self.sigma), self.sigma, cv2.CV_32F)
-            if self.sigma > 0
-            else None
-        )
+        self._pre_kernel = presmoothing_kernel(self.sigma) if self.sigma > 0 else None
         self._buf: np.ndarray | None = None
 
     def __repr__(self) -> str:
@@ -315,7 +337,7 @@ class LaplacianEnergy:
     @property
     def halo(self) -> int:
         """Rows each side a stripe needs to come out as in the full frame (smoothing, Laplacian, window)."""
-        pre = gaussian_ksize(self.sigma) // 2 if self.sigma > 0 else 0
+        pre = len(self._pre_kernel) // 2 if self._pre_kernel is not None else 0
         return pre + 1 + self.window_ksize // 2
 
     def __call__(self, gray: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -14,10 +14,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
-from .focus import LaplacianEnergy, LoG, gaussian_ksize, noise_sigma, to_gray
+from .focus import LaplacianEnergy, LoG, noise_sigma, presmoothing_kernel, to_gray
 from .stages import FillConfig, PeakConfig, SelectConfig
 from .surface import SurfaceConfig
 
@@ -142,7 +141,7 @@ def laplacian_noise_gain(sigma_px: float) -> float:
     sum of its squared coefficients): 20 without smoothing, falling as ~sigma⁻⁶."""
     g = np.ones(1)
     if sigma_px > 0:
-        g = cv2.getGaussianKernel(gaussian_ksize(sigma_px), sigma_px, cv2.CV_64F).ravel()
+        g = presmoothing_kernel(sigma_px).astype(np.float64).ravel()
     k = np.pad(np.outer(g, g), 1)
     lap = -4.0 * k
     lap[1:] += k[:-1]

@@ -4,7 +4,16 @@ import cv2
 import numpy as np
 import pytest
 
-from modar.focus import FocusMeasure, LaplacianEnergy, LoG, gaussian_ksize, to_gray, window_mean
+from modar.focus import (
+    PRESMOOTHING_TAIL,
+    FocusMeasure,
+    LaplacianEnergy,
+    LoG,
+    gaussian_ksize,
+    presmoothing_kernel,
+    to_gray,
+    window_mean,
+)
 from modar.measures import MEASURES, make_measure
 from modar.method import PRESETS
 from modar.pipeline import refine
@@ -127,11 +136,28 @@ def _whole_frame_log(gray, m: LoG) -> np.ndarray:
 def _whole_frame_energy(gray, m: LaplacianEnergy) -> np.ndarray:
     src = gray
     if m.sigma > 0:
-        g = cv2.getGaussianKernel(gaussian_ksize(m.sigma), m.sigma, cv2.CV_32F)
+        g = presmoothing_kernel(m.sigma)
         src = cv2.sepFilter2D(gray, cv2.CV_32F, g, g, borderType=cv2.BORDER_REPLICATE)
     lap = cv2.Laplacian(src, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
     k = m.window_ksize
     return cv2.GaussianBlur(lap * lap, (k, k), m.window_sigma_px, borderType=cv2.BORDER_REFLECT)
+
+
+@pytest.mark.parametrize("sigma", [0.3, 0.53, 0.64, 0.68, 0.8, 1.1, 2.5])
+def test_the_pre_smoothing_keeps_the_fewest_taps_that_hold_all_but_the_tail(sigma):
+    k = presmoothing_kernel(sigma).ravel().astype(np.float64)
+    assert k.size % 2 == 1 and k.size >= 3 and k.sum() == pytest.approx(1.0, abs=1e-6)
+    assert np.allclose(k, k[::-1]) and np.all(np.diff(k[: k.size // 2 + 1]) > 0)
+    x = np.arange(-40, 41)
+    g = np.exp(-0.5 * (x / sigma) ** 2)
+    g /= g.sum()
+    beyond = lambda r: g[np.abs(x) > r].sum()  # noqa: E731
+    r = k.size // 2
+    assert beyond(r) < PRESMOOTHING_TAIL and (r == 1 or beyond(r - 1) >= PRESMOOTHING_TAIL)
+    # The kept taps are the sampled Gaussian's, renormalised.
+    assert np.allclose(k, g[np.abs(x) <= r] / g[np.abs(x) <= r].sum(), atol=1e-7)
+    # The usual ±3 sigma kernel never has fewer taps.
+    assert k.size <= gaussian_ksize(sigma)
 
 
 @pytest.mark.parametrize(

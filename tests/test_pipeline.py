@@ -22,6 +22,7 @@ from modar.stages import (
 )
 from modar.surface import SurfaceConfig
 from modar.sweep import (
+    LOG_OFFSET,
     LOG_STEPS,
     CurveSum,
     FocusAccumulator,
@@ -98,6 +99,19 @@ def test_neighbours_are_the_winners_planes_both_ways(n_frames) -> None:
                 else:
                     assert np.isnan(nb[j + 3, x])
         np.testing.assert_allclose(st.extras["sum"][0], values.sum(0), rtol=1e-6)
+
+
+def test_log_codes_span_1_to_255_and_round_to_the_nearest_step() -> None:
+    """0 means "no plane", so no response encodes to it: zero and anything below the floor give 1,
+    the largest energies saturate at 255, and in between the code is the nearest step of ln."""
+    lo, hi = float(np.exp(-LOG_OFFSET)), float(np.exp(255 / LOG_STEPS - LOG_OFFSET))
+    values = np.array([[0.0, 1e-12, lo, 1.0, 10.0, 1040.0**2, hi * 2, 3e38]], np.float32)
+    codes = encode_log(values)[0]
+    assert codes.dtype == np.uint8 and list(codes[[0, 1, 2]]) == [1, 1, 1]
+    assert list(codes[[6, 7]]) == [255, 255] and codes[5] < 255
+    inner = values[0, 3:6]
+    assert np.array_equal(codes[3:6], np.round(LOG_STEPS * (np.log(inner) + LOG_OFFSET)))
+
 
 
 @pytest.mark.parametrize("model", ["gauss3", "log-parabola"])
