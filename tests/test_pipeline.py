@@ -113,7 +113,6 @@ def test_log_codes_span_1_to_255_and_round_to_the_nearest_step() -> None:
     assert np.array_equal(codes[3:6], np.round(LOG_STEPS * (np.log(inner) + LOG_OFFSET)))
 
 
-
 @pytest.mark.parametrize("model", ["gauss3", "log-parabola"])
 def test_a_gaussian_focus_curve_peak_is_recovered(model: str) -> None:
     planes = np.arange(15, dtype=np.float64)
