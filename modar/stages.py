@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -384,6 +385,12 @@ def push_pull(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.where(known, values, est).astype(np.float32)
 
 
+#: OpenCV's weighted median with a colour guide is not safe on two threads at once: two
+#: concurrent calls corrupt its heap and the process dies (``malloc(): invalid size``, SIGSEGV;
+#: OpenCV 5.1.0). One call at a time in the process, so that two maps may be made side by side.
+_WMF_LOCK = threading.Lock()
+
+
 def _weighted_median(
     index: np.ndarray, valid: np.ndarray, guide: np.ndarray, radius: int, sigma: float
 ) -> np.ndarray:
@@ -392,17 +399,18 @@ def _weighted_median(
     The indices go in as 256 levels over their range: OpenCV's filter bins float values into 256
     levels anyway, and given the levels it skips that step (the 3 MP pcb: the filter 86 -> 69 ms,
     fill_median 108 -> 95 ms in one A/B; the public suite's scores the same to ±0.002)."""
-    # OpenCV clusters a colour guide's colours from a random start: a fixed seed makes the map
-    # the same every run (a cache, and a test, must see the same map twice).
-    cv2.setRNGSeed(0)
     mask = valid.astype(np.uint8)
     lo, hi, _, _ = cv2.minMaxLoc(np.asarray(index, np.float32), mask=mask)
     scale = 255.0 / (hi - lo) if hi > lo else 1.0
     levels = cv2.convertScaleAbs(np.asarray(index, np.float32), alpha=scale, beta=-lo * scale)
     src = cv2.copyTo(levels, mask, np.zeros(levels.shape, np.uint8))
-    med = cv2.ximgproc.weightedMedianFilter(
-        guide, src, radius, sigma=float(sigma), weightType=cv2.ximgproc.WMF_EXP, mask=mask
-    )
+    with _WMF_LOCK:
+        # OpenCV clusters a colour guide's colours from a random start: a fixed seed makes the
+        # map the same every run (a cache, and a test, must see the same map twice).
+        cv2.setRNGSeed(0)
+        med = cv2.ximgproc.weightedMedianFilter(
+            guide, src, radius, sigma=float(sigma), weightType=cv2.ximgproc.WMF_EXP, mask=mask
+        )
     med = med.astype(np.float32) * np.float32(1.0 / scale) + np.float32(lo)
     size = 2 * radius + 1
     reach = cv2.boxFilter(valid.astype(np.float32), -1, (size, size), normalize=False) > 0.5

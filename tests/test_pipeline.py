@@ -786,3 +786,41 @@ def test_index_to_mm_reads_its_tables_alike_by_lut_and_by_take(n: int) -> None:
     by_lut = index_to_mm(x, distances)
     by_take = index_to_mm(x.ravel(), distances).reshape(x.shape)
     np.testing.assert_array_equal(by_lut.view(np.uint32), by_take.view(np.uint32))
+
+
+def test_two_fills_run_side_by_side_and_give_the_maps_they_give_alone():
+    """OpenCV's colour-guided weighted median corrupts its heap when two threads call it at once
+    (the process aborts): two depth maps made on two threads must both finish, each the map it
+    is alone. In a child process, so that an abort is this test's failure, not the run's end."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        from concurrent.futures import ThreadPoolExecutor
+        import numpy as np
+        from modar.stages import FillConfig, Peak, fill
+        from modar.sweep import FocusState
+
+        rng = np.random.default_rng(0)
+        h, w = 160, 200
+        st = FocusState(
+            best=np.ones((h, w), np.float32),
+            index=np.zeros((h, w), np.uint8),
+            composite=rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+            distances_mm=np.arange(1.0, 11.0),
+        )
+        peak = Peak(rng.uniform(0, 9, (h, w)).astype(np.float32), np.zeros((h, w), np.float32))
+        valid = rng.random((h, w)) < 0.6
+        config = FillConfig("median", radius_px=2, downscale=1)
+        alone = fill(st, peak, valid, config)
+        with ThreadPoolExecutor(2) as pool:
+            for _ in range(8):
+                maps = list(pool.map(lambda _: fill(st, peak, valid, config), range(2)))
+                assert all(np.array_equal(m, alone, equal_nan=True) for m in maps)
+        print("ok")
+        """
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and run.stdout.strip() == "ok", (run.returncode, run.stderr[-2000:])
