@@ -34,7 +34,7 @@ from .method import (
     get_method,
     make_measure,
 )
-from .stages import fill_median, fit_peak, select
+from .stages import fill_guide, fill_median, fit_peak, select
 from .sweep import CurveSum, FocusAccumulator, FocusState, Neighbours
 
 __all__ = [
@@ -143,7 +143,8 @@ def refine(
     valid = memo.run(select, state, peak, m.select)
     if release:
         _release(state, "sum", "best", "index")  # the fill reads the composite only
-    coarse = memo.run(fill_median, state, peak, valid, m.fill)
+    guide = memo.run(fill_guide, state, m.fill)  # the composite's part: a threshold keeps it
+    coarse = memo.run(fill_median, state, peak, valid, guide, m.fill)
     # 5. index → setting → distance: the peak's once per peak (a threshold does not change it),
     # the fill's on its coarse grid, or the surface fit's map whole; 6. the depth maps.
     distances = memo.run(peak_mm, state, peak, ())
@@ -151,7 +152,8 @@ def refine(
     index, depth, sparse = depth_maps(state, peak, valid, coarse, distances, m.fill, m.surface)
     to_full_s = time.perf_counter() - t0
     timings = {f"{k}_s": memo.timings_s.get(k, 0.0) for k in ("fit_peak", "select")}
-    timings["fill_s"] = memo.timings_s.get("fill_median", 0.0) + to_full_s
+    fill_s = sum(memo.timings_s.get(k, 0.0) for k in ("fill_guide", "fill_median"))
+    timings["fill_s"] = fill_s + to_full_s
     return DepthResult(
         depth, sparse, index, valid, peak.peak_db, state.composite, state.distances_mm, m, timings
     )

@@ -10,6 +10,9 @@ result computed under other settings. The line, for the default method::
                                             reliable neighbours on a coarser grid, holes
                                             filled coarse to fine
 
+The median's guide (``fill_guide``: the composite on the fill's grid, its colours clustered as
+the median clusters them) depends on the sweep alone, so a new threshold reuses it.
+
 Depth stays in *plane index* (0 = the nearest plane, fractional between planes) until the very
 end: the peak model is fitted on the sampled planes, and every threshold reads in plane spacings.
 
@@ -47,6 +50,9 @@ __all__ = [
     "CoarseFill",
     "fill",
     "fill_median",
+    "fill_guide",
+    "FillGuide",
+    "cluster_colours",
     "fill_to_full",
     "PEAK_MODELS",
     "FILL_KINDS",
@@ -417,6 +423,64 @@ def _weighted_median(
     return med if reach.all() else push_pull(med, reach)
 
 
+#: Colours OpenCV's weighted median clusters a colour guide into (its ``nF``), and the bits a
+#: channel keeps before it clusters (6: 64 levels, ``256 >> 2``).
+WMF_CLUSTERS = 256
+WMF_CHANNEL_BITS = 6
+
+
+@dataclass
+class FillGuide:
+    """The fill's guide on its grid: the composite ``factor`` times coarser (uint8), its colours
+    already the clusters the weighted median would make of them (:func:`cluster_colours`)."""
+
+    image: np.ndarray
+    factor: int
+
+
+def fill_guide(state: FocusState, config: FillConfig) -> FillGuide | None:
+    """The composite as the fill's guide, on the fill's grid and clustered (the part of the fill
+    that the measured pixels do not change: a threshold reuses it). ``None`` for ``kind="none"``
+    and for a state without a composite (:func:`fill_median` says so if it has to fill)."""
+    if config.kind == "none" or state.composite is None:
+        return None
+    guide = guide_8bit(state.composite)
+    h, w = guide.shape[:2]
+    f = fill_factor((h, w), config.downscale, config.max_grid_px)
+    if f > 1:
+        guide = cv2.resize(guide, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA)
+    return FillGuide(cluster_colours(guide), f)
+
+
+def cluster_colours(guide: np.ndarray) -> np.ndarray:
+    """A colour guide with each pixel replaced by its cluster's colour, as OpenCV's weighted
+    median clusters it (Zhang et al. 2014: the channels cut to 6 bits, the distinct colours
+    k-means++ clustered into 256 from a seed of 0, one attempt), the centres rounded to the
+    6-bit grid; given the result, the filter finds at most 256 colours and clusters no more.
+    The clustering is half the filter's time at the 3 MP fill's grid, and the guide is the same
+    under every threshold. A gray guide, or one of at most 256 distinct 6-bit colours, is
+    returned as it is (the filter's clustering would leave it so)."""
+    if guide.ndim != 3:
+        return guide
+    shift = 8 - WMF_CHANNEL_BITS
+    low = (guide >> shift).astype(np.int32)
+    codes = (low[..., 0] << 2 * WMF_CHANNEL_BITS) | (low[..., 1] << WMF_CHANNEL_BITS) | low[..., 2]
+    present = np.flatnonzero(np.bincount(codes.ravel(), minlength=1 << 3 * WMF_CHANNEL_BITS))
+    if present.size <= WMF_CLUSTERS:
+        return guide
+    top = (1 << WMF_CHANNEL_BITS) - 1
+    samples = np.stack(
+        [present >> 2 * WMF_CHANNEL_BITS, (present >> WMF_CHANNEL_BITS) & top, present & top], 1
+    ).astype(np.float32)  # in the filter's order: the first channel slowest
+    criteria = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 0, 10000.0)  # the filter's
+    cv2.setRNGSeed(0)
+    _, labels, centres = cv2.kmeans(samples, WMF_CLUSTERS, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    palette = np.clip(np.rint(centres), 0, top).astype(np.uint8) << shift
+    table = np.zeros((1 << 3 * WMF_CHANNEL_BITS, 3), np.uint8)
+    table[present] = palette[labels.ravel()]
+    return table[codes]
+
+
 def fill_factor(shape: tuple[int, int], downscale: int, max_grid_px: int | None = None) -> int:
     """How much coarser the fill's grid is than a frame of ``shape``: ``downscale``, more where
     that grid would exceed ``max_grid_px`` pixels (at most 8), 1 for a frame too small to
@@ -442,40 +506,38 @@ class CoarseFill:
 
 def fill(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> np.ndarray:
     """float32 H×W plane index at every pixel (``kind="none"``: NaN where not measured):
-    :func:`fill_median`, then :func:`fill_to_full`."""
-    return fill_to_full(fill_median(state, peak, valid, config), peak.index, valid, config)[0]
+    :func:`fill_guide`, :func:`fill_median`, then :func:`fill_to_full`."""
+    coarse = fill_median(state, peak, valid, fill_guide(state, config), config)
+    return fill_to_full(coarse, peak.index, valid, config)[0]
 
 
-def fill_median(state: FocusState, peak: Peak, valid: np.ndarray, config: FillConfig) -> CoarseFill:
-    """The fill's median on its grid (see :class:`FillConfig`): the costly part of the fill."""
-    index, composite = peak.index, state.composite
+def fill_median(
+    state: FocusState, peak: Peak, valid: np.ndarray, guide: FillGuide | None, config: FillConfig
+) -> CoarseFill:
+    """The fill's median on its grid (see :class:`FillConfig`; ``guide``: :func:`fill_guide` of
+    the same state and config): the costly part of the fill."""
+    index = peak.index
     if config.kind == "none" or not valid.any():
         # Nothing measured, nothing to fill from: the map says so (all NaN), as a method without a
         # fill does; the caller reports the 0 % (the viewer shows every pixel as rejected).
         return CoarseFill(None, 1)
-    if composite is None:
+    if guide is None:
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
-    guide = guide_8bit(composite)
     h, w = index.shape
-    f = fill_factor((h, w), config.downscale, config.max_grid_px)
+    f, image = guide.factor, guide.image
     if f > 1:
-        size = (max(1, w // f), max(1, h // f))
-        guide = cv2.resize(guide, size, interpolation=cv2.INTER_AREA)
+        size = (image.shape[1], image.shape[0])
         low_valid = cv2.resize(
             valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST
         ).astype(bool)
         low_index = cv2.resize(index, size, interpolation=cv2.INTER_NEAREST)
-        if not low_valid.any():
-            low_valid, low_index = valid, index  # too few measured pixels to coarsen: stay fine
-            f = 1
+        if not low_valid.any():  # too few measured pixels to coarsen: stay fine
+            low_valid, low_index, f = valid, index, 1
+            image = cluster_colours(guide_8bit(state.composite))
     else:
         low_valid, low_index = valid, index
     med = _weighted_median(
-        low_index,
-        low_valid,
-        guide if f > 1 else guide_8bit(composite),
-        max(1, -(-config.radius_px // f)),
-        config.sigma_color,
+        low_index, low_valid, image, max(1, -(-config.radius_px // f)), config.sigma_color
     )
     return CoarseFill(med, f)
 

@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+import modar.stages as stages
 from modar.memo import Memo
 from modar.method import PRESETS, Method
 from modar.pipeline import depth_from_focus, depth_from_stack, index_to_mm, refine, sweep
@@ -15,6 +16,7 @@ from modar.stages import (
     Peak,
     PeakConfig,
     SelectConfig,
+    cluster_colours,
     fill,
     fit_peak,
     response_floor,
@@ -187,6 +189,43 @@ def test_the_fill_keeps_a_step_where_the_colours_change() -> None:
     assert np.isnan(sparse[~valid]).all() and np.array_equal(sparse[valid], noisy[valid])
 
 
+def test_the_guide_s_colours_are_clustered_once_as_the_median_would_cluster_them() -> None:
+    """cluster_colours gives the weighted median a guide of at most 256 colours on its 6-bit grid
+    (so the filter clusters no more), each pixel near its own colour; a gray guide and one with
+    few colours pass unchanged; and the fill it guides is the fill OpenCV's own clustering guides."""
+    rng = np.random.default_rng(5)
+    h, w = 96, 128
+    centres = np.array([[200, 40, 40], [40, 160, 60], [50, 60, 210], [230, 220, 90]], np.float32)
+    region = (np.arange(w)[None, :] * 4 // w + np.zeros((h, 1), int)).astype(int)
+    noisy = np.clip(centres[region] + rng.normal(0, 6, (h, w, 3)), 0, 255).astype(np.uint8)
+    low = noisy >> 2
+    assert len(np.unique(low.reshape(-1, 3), axis=0)) > 256  # the filter would cluster these
+    out = cluster_colours(noisy)
+    assert out.shape == noisy.shape and out.dtype == np.uint8
+    assert len(np.unique(out.reshape(-1, 3), axis=0)) <= 256 and not (out % 4).any()
+    assert np.abs(out.astype(int) - noisy).max() <= 40  # a nearby colour, not another region's
+    assert np.array_equal(out, cluster_colours(noisy))  # seeded: the same guide every run
+    few, gray = centres[region].astype(np.uint8), noisy[..., 0]
+    assert cluster_colours(few) is few and cluster_colours(gray) is gray
+
+    truth = np.asarray([1.0, 3.0, 5.0, 7.0], np.float32)[region]
+    index = truth + rng.normal(0, 0.2, (h, w)).astype(np.float32)
+    valid = rng.random((h, w)) < 0.5
+    st = FocusState(
+        best=np.ones((h, w), np.float32),
+        index=np.zeros((h, w), np.uint8),
+        composite=noisy,
+        distances_mm=np.arange(1.0, 11.0),
+    )
+    config = FillConfig("median", radius_px=3, downscale=1)
+    ours = fill(st, Peak(index, np.zeros((h, w), np.float32)), valid, config)
+    theirs = stages._weighted_median(index, valid, noisy, 3, config.sigma_color)
+    theirs = np.where(valid & (np.abs(index - theirs) <= config.keep_planes), index, theirs)
+    diff = np.abs(ours - theirs)  # the weights differ by the centres' rounding alone
+    assert np.mean(diff < 1e-6) > 0.97 and np.mean(diff < 0.25) > 0.995
+    assert np.mean(np.abs(ours - truth) < 0.5) > 0.99  # and both keep the steps
+
+
 def test_index_to_mm_hits_the_planes_and_is_linear_in_diopters() -> None:
     distances = np.array([200.0, 250.0, 400.0, 1000.0])
     np.testing.assert_allclose(index_to_mm(np.arange(4.0), distances), distances, rtol=1e-6)
@@ -208,11 +247,13 @@ def test_memo_reruns_only_what_a_change_reaches_and_never_serves_a_stale_result(
     state = sweep(frames, distances, "default")
     memo = Memo()
     first = refine(state, "default", memo=memo)
-    assert memo.misses == 4  # the peak fit, the selection, the fill's median, the peak's distances
+    # the peak fit, the selection, the fill's guide and median, the peak's distances
+    assert memo.misses == 5
     strict = PRESETS["default"].replace(select__min_peak_db=float(np.median(first.peak_db)))
     second = refine(state, strict, memo=memo)
-    # The peak fit and its distances were reused; the selection and the fill ran again.
-    assert memo.misses == 6 and memo.hits == 2
+    # The peak fit, its distances and the fill's guide were reused; the selection and the
+    # fill's median ran again.
+    assert memo.misses == 7 and memo.hits == 3
     fresh = refine(state, strict)
     np.testing.assert_array_equal(second.valid, fresh.valid)
     np.testing.assert_array_equal(second.depth_mm, fresh.depth_mm)
@@ -275,11 +316,11 @@ def _fill_case(h: int, w: int, n: int, seed: int) -> tuple[FocusState, Peak, np.
 def test_the_depth_maps_are_index_to_mm_of_the_fill_and_of_the_peak_bit_for_bit(h, w, config):
     """depth_maps converts the coarse median and the peak, not the fill's map: the same floats."""
     from modar.depthmap import depth_maps, peak_mm
-    from modar.stages import fill_median
+    from modar.stages import fill_guide, fill_median
 
     st, peak, valid = _fill_case(h, w, 7, seed=h)
     for measured in (valid, np.zeros_like(valid)):
-        coarse = fill_median(st, peak, measured, config)
+        coarse = fill_median(st, peak, measured, fill_guide(st, config), config)
         index, depth, sparse = depth_maps(st, peak, measured, coarse, peak_mm(st, peak), config)
         want_index = fill(st, peak, measured, config)
         for got, want in (
