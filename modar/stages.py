@@ -525,8 +525,13 @@ def fill_median(
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
     h, w = index.shape
     f, image = guide.factor, guide.image
+    size = (max(1, w // f), max(1, h // f))
+    if image.shape[1::-1] != size:
+        raise ValueError(
+            f"fill: the guide is {image.shape[1]}×{image.shape[0]}, not the {size[0]}×{size[1]} "
+            f"grid of a {w}×{h} map at 1/{f}: it was made for another state (fill_guide)"
+        )
     if f > 1:
-        size = (image.shape[1], image.shape[0])
         low_valid = cv2.resize(
             valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST
         ).astype(bool)

@@ -3,6 +3,8 @@ their memo (synthetic data with exact answers)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -224,6 +226,9 @@ def test_the_guide_s_colours_are_clustered_once_as_the_median_would_cluster_them
     diff = np.abs(ours - theirs)  # the weights differ by the centres' rounding alone
     assert np.mean(diff < 1e-6) > 0.97 and np.mean(diff < 0.25) > 0.995
     assert np.mean(np.abs(ours - truth) < 0.5) > 0.99  # and both keep the steps
+    wrong = stages.fill_guide(dataclasses.replace(st, composite=noisy[:, :-4]), config)
+    with pytest.raises(ValueError, match="another state"):  # a guide made for another frame
+        stages.fill_median(st, Peak(index, np.zeros((h, w), np.float32)), valid, wrong, config)
 
 
 def test_index_to_mm_hits_the_planes_and_is_linear_in_diopters() -> None:
