@@ -7,7 +7,8 @@ copied into a temporary folder and given a stack.json by `modar stack init --nea
 (the focus distances were not recorded; nominal ones change nothing in the timing). Each command
 runs as its own process under GNU time (`/usr/bin/time -f "%e %M"`): wall seconds and peak RSS.
 Medians of ``--runs`` runs, every command once per round so that a noisy moment of the shared
-machine hits them alike. enfuse (`apt-get install enfuse`) runs with the contrast-only weights
+machine hits them alike, each round starting one command later than the last (so that no
+command always follows enfuse, the longest). enfuse (`apt-get install enfuse`) runs with the contrast-only weights
 that make it a focus stacker: `--exposure-weight=0 --saturation-weight=0 --contrast-weight=1
 --hard-mask`. ``--baseline`` times another ``modar`` executable (e.g. main's, from a worktree of
 its own) in the same rounds: before and after under the same load. ``--long`` adds a 21-plane
@@ -135,9 +136,12 @@ def main(argv: list[str] | None = None) -> int:
             ]
         runs: dict[str, list[tuple[float, float]]] = {k: [] for k in cmds}
         export: dict[str, list[float]] = {k: [] for k in outs}
-        for _ in range(args.runs):
-            for name, cmd in cmds.items():
-                runs[name].append(timed(cmd, work))
+        names = list(cmds)
+        for r in range(args.runs):
+            # Each round starts one command later: what runs right after enfuse (the longest
+            # run) measured 0.1–0.2 s slower than the same command elsewhere in the round.
+            for name in names[r % len(names) :] + names[: r % len(names)]:
+                runs[name].append(timed(cmds[name], work))
                 if name in outs:  # the run's own export time over its whole wall time
                     t = json.loads((outs[name] / "summary.json").read_text())["timings_s"]
                     export[name].append(t.get("export_s", 0.0) / runs[name][-1][0])
