@@ -324,7 +324,8 @@ class ViewPass:
         """The running best over the selected frames (cached by the state's key: the frames and
         the measure); a method change that keeps them keeps the state."""
         e = self.e
-        acc = accumulator(self.method, key=(e._stack_id, tuple(self.sel)))
+        # The sweep's length is known: a short one keeps every plane's codes (the smaller store).
+        acc = accumulator(self.method, key=(e._stack_id, tuple(self.sel)), n_frames=len(self.sel))
         return e._cached("state", acc.key, lambda: self.fold(acc))
 
     def fold(self, acc: FocusAccumulator) -> FocusState:
