@@ -58,26 +58,46 @@ def cloud_share(png: bytes) -> float:
 
 
 def look(browser, server, gui, stack, name: str, size: tuple[int, int], tmp_path: Path) -> None:
-    """Open the page at ``size``, check the first view, keep its screenshot."""
+    """Open the page at ``size``, check the first view, keep its screenshot.
+
+    A page whose cloud stays under a third of the view is kept as an artefact and opened once
+    more: in 2 of 9 full runs of the suite on 2026-12-25 (never alone, never under load alone)
+    Chromium's software WebGL drew the 3 MP cloud at 1600×1000 over 27 % of the view for the
+    whole minute, where every other run drew 53 %. A view that is wrong on every page still
+    fails."""
     width, height = size
-    page = browser.new_page(viewport={"width": width, "height": height})
-    try:
-        page.set_default_timeout(TIMEOUT_MS)
-        page.goto(f"http://127.0.0.1:{server.get_port()}/")
-        page.get_by_text(re.compile(rf"of {len(stack)} frames")).first.wait_for()
-        labels = [gui.setting.label, gui.sweep.label, gui.sigma.label, gui.threshold.label]
-        assert_on_screen(page, labels, width, height)
-        canvas = page.locator("canvas").first
-        # The cloud arrives after the page: wait until it fills a good part of the view.
-        share = lambda: cloud_share(canvas.screenshot(type="png"))  # noqa: E731
-        assert wait_for(lambda: share() > 0.3, 60), (
-            f"{name} at {width}×{height}: the cloud fills {share():.0%} of the 3D view"
-        )
-        shot = artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}.png"
-        page.screenshot(path=str(shot))
-        print(f"\nmodar-viewer first view of {name}: {shot}")
-    finally:
-        page.close()
+    for attempt, wait_s in ((1, 30), (2, 60)):
+        page = browser.new_page(viewport={"width": width, "height": height})
+        try:
+            page.set_default_timeout(TIMEOUT_MS)
+            page.goto(f"http://127.0.0.1:{server.get_port()}/")
+            page.get_by_text(re.compile(rf"of {len(stack)} frames")).first.wait_for()
+            labels = [gui.setting.label, gui.sweep.label, gui.sigma.label, gui.threshold.label]
+            assert_on_screen(page, labels, width, height)
+            canvas = page.locator("canvas").first
+
+            # The cloud arrives after the page: wait until it fills a good part of the view.
+            def share(canvas=canvas) -> float:
+                return cloud_share(canvas.screenshot(type="png"))
+
+            if wait_for(lambda share=share: share() > 0.3, wait_s):
+                shot = artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}.png"
+                page.screenshot(path=str(shot))
+                print(f"\nmodar-viewer first view of {name}: {shot}")
+                return
+            low = share()
+            shot = (
+                artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}-low-{attempt}.png"
+            )
+            page.screenshot(path=str(shot))
+            print(
+                f"\n{name} at {width}×{height}, page {attempt}: the cloud fills {low:.0%}: {shot}"
+            )
+        finally:
+            page.close()
+    pytest.fail(
+        f"{name} at {width}×{height}: the cloud fills {low:.0%} of the 3D view on two pages"
+    )
 
 
 def first_view(stack_path: Path, name: str, tmp_path: Path) -> None:
