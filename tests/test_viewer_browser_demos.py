@@ -61,7 +61,7 @@ def look(browser, server, gui, stack, name: str, size: tuple[int, int], tmp_path
     """Open the page at ``size``, check the first view, keep its screenshot.
 
     A page whose cloud stays under a third of the view is kept as an artefact and opened once
-    more: in 2 of 9 full runs of the suite on 2026-12-25 (never alone, never under load alone)
+    more: in 2 of 10 full runs of the suite on 2026-12-25 (never alone, never under load alone)
     Chromium's software WebGL drew the 3 MP cloud at 1600×1000 over 27 % of the view for the
     whole minute, where every other run drew 53 %. A view that is wrong on every page still
     fails."""
