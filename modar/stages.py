@@ -395,6 +395,9 @@ def push_pull(values: np.ndarray, known: np.ndarray) -> np.ndarray:
 #: concurrent calls corrupt its heap and the process dies (``malloc(): invalid size``, SIGSEGV;
 #: OpenCV 5.1.0). One call at a time in the process, so that two maps may be made side by side.
 _WMF_LOCK = threading.Lock()
+#: The seed of the colour clustering (the filter's and :func:`cluster_colours`'): OpenCV starts it
+#: at random, and a cache, and a test, must see the same map twice.
+_WMF_SEED = 0
 
 
 def _weighted_median(
@@ -411,9 +414,7 @@ def _weighted_median(
     levels = cv2.convertScaleAbs(np.asarray(index, np.float32), alpha=scale, beta=-lo * scale)
     src = cv2.copyTo(levels, mask, np.zeros(levels.shape, np.uint8))
     with _WMF_LOCK:
-        # OpenCV clusters a colour guide's colours from a random start: a fixed seed makes the
-        # map the same every run (a cache, and a test, must see the same map twice).
-        cv2.setRNGSeed(0)
+        cv2.setRNGSeed(_WMF_SEED)
         med = cv2.ximgproc.weightedMedianFilter(
             guide, src, radius, sigma=float(sigma), weightType=cv2.ximgproc.WMF_EXP, mask=mask
         )
@@ -445,10 +446,9 @@ def fill_guide(state: FocusState, config: FillConfig) -> FillGuide | None:
     if config.kind == "none" or state.composite is None:
         return None
     guide = guide_8bit(state.composite)
-    h, w = guide.shape[:2]
-    f = fill_factor((h, w), config.downscale, config.max_grid_px)
+    f = fill_factor(guide.shape[:2], config.downscale, config.max_grid_px)
     if f > 1:
-        guide = cv2.resize(guide, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA)
+        guide = cv2.resize(guide, fill_grid(guide.shape[:2], f), interpolation=cv2.INTER_AREA)
     return FillGuide(cluster_colours(guide), f)
 
 
@@ -473,7 +473,7 @@ def cluster_colours(guide: np.ndarray) -> np.ndarray:
         [present >> 2 * WMF_CHANNEL_BITS, (present >> WMF_CHANNEL_BITS) & top, present & top], 1
     ).astype(np.float32)  # in the filter's order: the first channel slowest
     criteria = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 0, 10000.0)  # the filter's
-    cv2.setRNGSeed(0)
+    cv2.setRNGSeed(_WMF_SEED)
     _, labels, centres = cv2.kmeans(samples, WMF_CLUSTERS, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
     palette = np.clip(np.rint(centres), 0, top).astype(np.uint8) << shift
     table = np.zeros((1 << 3 * WMF_CHANNEL_BITS, 3), np.uint8)
@@ -492,6 +492,12 @@ def fill_factor(shape: tuple[int, int], downscale: int, max_grid_px: int | None 
     while f > 1 and min(h, w) < 16 * f:
         f -= 1
     return f
+
+
+def fill_grid(shape: tuple[int, int], factor: int) -> tuple[int, int]:
+    """The (width, height) of the fill's grid for a frame of ``shape`` (H, W) at ``factor``."""
+    h, w = shape
+    return max(1, w // factor), max(1, h // factor)
 
 
 @dataclass
@@ -525,7 +531,7 @@ def fill_median(
         raise ValueError("fill: the colour-weighted median needs the sweep's composite")
     h, w = index.shape
     f, image = guide.factor, guide.image
-    size = (max(1, w // f), max(1, h // f))
+    size = fill_grid((h, w), f)
     if image.shape[1::-1] != size:
         raise ValueError(
             f"fill: the guide is {image.shape[1]}×{image.shape[0]}, not the {size[0]}×{size[1]} "
