@@ -69,35 +69,33 @@ def look(browser, server, gui, stack, name: str, size: tuple[int, int], tmp_path
     for attempt, wait_s in ((1, 30), (2, 60)):
         page = browser.new_page(viewport={"width": width, "height": height})
         try:
-            page.set_default_timeout(TIMEOUT_MS)
-            page.goto(f"http://127.0.0.1:{server.get_port()}/")
-            page.get_by_text(re.compile(rf"of {len(stack)} frames")).first.wait_for()
-            labels = [gui.setting.label, gui.sweep.label, gui.sigma.label, gui.threshold.label]
-            assert_on_screen(page, labels, width, height)
-            canvas = page.locator("canvas").first
-
-            # The cloud arrives after the page: wait until it fills a good part of the view.
-            def share(canvas=canvas) -> float:
-                return cloud_share(canvas.screenshot(type="png"))
-
-            if wait_for(lambda share=share: share() > 0.3, wait_s):
-                shot = artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}.png"
-                page.screenshot(path=str(shot))
-                print(f"\nmodar-viewer first view of {name}: {shot}")
-                return
-            low = share()
-            shot = (
-                artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}-low-{attempt}.png"
-            )
+            low = _low_cover(page, server, gui, stack, size, wait_s)
+            tail = "" if low is None else f"-low-{attempt}"
+            shot = artifacts_dir(tmp_path) / f"modar-viewer-{name}-{width}x{height}{tail}.png"
             page.screenshot(path=str(shot))
-            print(
-                f"\n{name} at {width}×{height}, page {attempt}: the cloud fills {low:.0%}: {shot}"
-            )
         finally:
             page.close()
+        if low is None:
+            print(f"\nmodar-viewer first view of {name}: {shot}")
+            return
+        print(f"\n{name} at {width}×{height}, page {attempt}: the cloud fills {low:.0%}: {shot}")
     pytest.fail(
         f"{name} at {width}×{height}: the cloud fills {low:.0%} of the 3D view on two pages"
     )
+
+
+def _low_cover(page, server, gui, stack, size: tuple[int, int], wait_s: float) -> float | None:
+    """Load the page and check its controls; ``None`` once the cloud fills over a third of the
+    3D view (it arrives after the page), else the share it filled after ``wait_s``."""
+    width, height = size
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(f"http://127.0.0.1:{server.get_port()}/")
+    page.get_by_text(re.compile(rf"of {len(stack)} frames")).first.wait_for()
+    labels = [gui.setting.label, gui.sweep.label, gui.sigma.label, gui.threshold.label]
+    assert_on_screen(page, labels, width, height)
+    canvas = page.locator("canvas").first
+    share = lambda: cloud_share(canvas.screenshot(type="png"))  # noqa: E731
+    return None if wait_for(lambda: share() > 0.3, wait_s) else share()
 
 
 def first_view(stack_path: Path, name: str, tmp_path: Path) -> None:

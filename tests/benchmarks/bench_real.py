@@ -8,9 +8,9 @@ copied into a temporary folder and given a stack.json by `modar stack init --nea
 runs as its own process under GNU time (`/usr/bin/time -f "%e %M"`): wall seconds and peak RSS.
 Medians of ``--runs`` runs, every command once per round so that a noisy moment of the shared
 machine hits them alike, each round starting one command later than the last (so that no
-command always follows enfuse, the longest). enfuse (`apt-get install enfuse`) runs with the contrast-only weights
-that make it a focus stacker: `--exposure-weight=0 --saturation-weight=0 --contrast-weight=1
---hard-mask`. ``--baseline`` times another ``modar`` executable (e.g. main's, from a worktree of
+command always follows enfuse, the longest). enfuse (`apt-get install enfuse`) runs with the
+contrast-only weights that make it a focus stacker: `--exposure-weight=0 --saturation-weight=0
+--contrast-weight=1 --hard-mask`. ``--baseline`` times another ``modar`` executable (e.g. main's, from a worktree of
 its own) in the same rounds: before and after under the same load. ``--long`` adds a 21-plane
 stack made of each frame three times (the same focus range): the memory beyond the short-sweep
 store (:class:`modar.sweep.Neighbours` keeps every plane up to 15). ``--write`` regenerates
